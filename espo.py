@@ -10,6 +10,7 @@ deviation is measured on the whole batch before each full-batch step (no minibat
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn as nn
@@ -32,8 +33,11 @@ class Args:
     """policy Adam learning rate"""
     value_learning_rate: float = 8e-4
     """value Adam learning rate"""
-    lr_warmup_iterations: int = 40
-    """iterations of linear learning-rate warm-up from 0 (0: none)"""
+    lr_warmup_iterations: int = 0
+    """iterations of linear warm-up of the policy's learning rate from 0 (0: none, as the authors' code; the
+    paper's text: 40). It does not shrink with --num-iterations: a run shorter than it never reaches its rate"""
+    value_lr_warmup: bool = False
+    """apply the warm-up to the value's learning rate too (the authors' code warms the policy's only)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.97
@@ -41,11 +45,21 @@ class Args:
     clip_coef: float = 0.2
     """eps of the clipped surrogate, in (0, 1)"""
     max_grad_norm: float = 1.9
-    """clip the gradient norm of each network to this (0: no clipping)"""
-    policy_hidden_sizes: tuple[int, ...] = (64, 64)
-    """hidden layers of the policy MLP (tanh)"""
+    """clip the policy's gradient norm to this, on the policy loss's scale (0: no clipping)"""
+    value_max_grad_norm: float = 1.0
+    """clip the value network's gradient norm to this (0: no clipping; the authors' code: 1.0 in the
+    baselines, off in ppo_trajkl)"""
+    policy_hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layers of the policy MLP (tanh; the authors' code behind Table 2: 256 256, the paper's text: 64 64)"""
     value_hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layers of the value MLP (ReLU)"""
+    adv_norm: Literal["trajectory", "batch"] = "trajectory"
+    """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    loss_scale: Literal["trajectory", "sample"] = "trajectory"
+    """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
+    code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
+    adam_eps: float = 1e-8
+    """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
     """bootstrap V(s_T) at a truncation (default: finite horizon, value 0 after the last step, as the paper)"""
     output_dir: str = "runs"
@@ -73,6 +87,9 @@ class Args:
     """if set (> 0): stop the epochs once the mean per-state KL(pi_old || pi_theta) exceeds it (Figure 1: 0.05)"""
     delta: float = 0.25
     """stop the epochs once the ratio deviation mean |r - 1| over the batch exceeds this (> 0; Table 4: 0.01-0.5)"""
+    stop_check: Literal["after-step", "before-step"] = "after-step"
+    """after-step: the step is taken, then the epochs stop if the deviation measured before it exceeded delta
+    (the authors' code); before-step: stop without that step, keeping the parameters that crossed delta"""
 
 
 def check_args(args):
@@ -119,9 +136,9 @@ class Agent(nn.Module):
         return [*self.actor_mean.parameters(), self.actor_logstd]
 
 
-def espo_loss(ratio, advantages):
-    """The unclipped surrogate -mean r A over all samples, and ESPO's stopping statistic mean |r - 1| (a float)."""
-    return -(ratio * advantages).mean(), (ratio.detach() - 1).abs().mean().item()
+def espo_loss(ratio, advantages, loss_denom):
+    """The unclipped surrogate -sum r A / loss_denom, and ESPO's stopping statistic mean |r - 1| (a float)."""
+    return -(ratio * advantages).sum() / loss_denom, (ratio.detach() - 1).abs().mean().item()
 
 
 def main(args):
@@ -133,14 +150,15 @@ def main(args):
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     obs_rms = common.RunningMeanStd((obs_dim,))
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
-    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=1e-5)
-    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=1e-5)
+    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
     global_step = 0
 
     with common.RunLogger(args, __file__) as run:
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
-            value_lr = common.warmup_lr(args.value_learning_rate, iteration, args.lr_warmup_iterations)
+            value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only
+            value_lr = common.warmup_lr(args.value_learning_rate, iteration, value_warmup)
             policy_optimizer.param_groups[0]["lr"], value_optimizer.param_groups[0]["lr"] = lr, value_lr
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
@@ -160,10 +178,11 @@ def main(args):
             )  # fmt: skip
             b = common.flatten(episodes, advantages=advantages, returns=returns, values=values)
             b_obs, b_actions, b_logprobs, b_returns = b["obs"], b["actions"], b["logprobs"], b["returns"]
-            b_advantages = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)  # (M,)
+            b_advantages = common.normalize_advantages(b["advantages"], b["traj"], args.num_envs, args.adv_norm)  # (M,)
 
             # UPDATE NETWORK: at most K full-batch epochs, stopped once mean |r - 1| exceeds delta (or on the KL)
-            policy_steps, pg_loss = 0, float("nan")
+            loss_denom = args.num_envs if args.loss_scale == "trajectory" else len(b_obs)  # policy loss: sum / this
+            policy_steps, pg_loss, grad_norms = 0, float("nan"), []
             for _ in range(args.update_epochs):
                 newmean, newstd = agent.policy(b_obs)
                 logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
@@ -171,19 +190,21 @@ def main(args):
                     with torch.no_grad():
                         if common.gaussian_kl(b["means"], b["stds"], newmean, newstd).mean() > args.target_kl:
                             break
-                loss, deviation = espo_loss(logratio.exp(), b_advantages)
-                if deviation > args.delta:  # checked before each step: the parameters that crossed delta are kept
+                loss, deviation = espo_loss(logratio.exp(), b_advantages, loss_denom)
+                if deviation > args.delta and args.stop_check == "before-step":
                     break
                 pg_loss = common.check_finite("policy loss", loss)
-                common.grad_step(policy_optimizer, loss, args.max_grad_norm)
+                grad_norms.append(common.grad_step(policy_optimizer, loss, args.max_grad_norm))
                 policy_steps += 1
+                if deviation > args.delta:  # after-step: the step from beyond delta was taken, as the authors' code
+                    break
             value_steps = policy_steps
             extra = {}
 
             for _ in range(value_steps):
                 v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
                 common.check_finite("value loss", v_loss)
-                common.grad_step(value_optimizer, v_loss, args.max_grad_norm)
+                common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
             update_s = time.perf_counter() - start
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
@@ -202,7 +223,8 @@ def main(args):
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
                 "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_loss,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
-                "learning_rate": lr, "value_learning_rate": value_lr, **extra,
+                "learning_rate": lr, "value_learning_rate": value_lr,
+                **common.clip_stats(grad_norms, args.max_grad_norm), **extra,
                 "sps": int(episodes.lengths.sum()) / (rollout_s + update_s),
                 "rollout_s": rollout_s, "update_s": update_s,
             })  # fmt: skip

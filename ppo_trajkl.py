@@ -1,16 +1,20 @@
 """PPO with the trajectory-divergence criterion: Algorithm 1 of "Proximal Policy Optimization Suffices for
 On-Policy Reinforcement Learning" (sections 3-4).
 
-Loss: PPO-clip, L = -mean_{j,t} min(r A, clip(r, 1-eps, 1+eps) A) (Algorithm 1, line 7; `ppo_clip_loss`).
+Loss: PPO-clip, L = -sum_{j,t} min(r A, clip(r, 1-eps, 1+eps) A) / N (Algorithm 1, line 7; `ppo_clip_loss`).
 Before every full-batch gradient step, the KL divergence between the trajectory distributions of the
 behaviour policy and the current one is estimated on the whole batch (line 8); once the estimate exceeds
 delta the update stops and keeps those parameters (lines 9 and 14). The number of steps K adapts by itself;
 delta = 10 by default, or the scaling law delta = (1-eps)/(1+eps) ln(N/c0) with --c0 (section 3.2).
+Algorithm 1 averages over all NT samples; we sum over each trajectory's steps and average over the N
+trajectories, as the authors' code. The two differ by the constant factor T (1000 on DMC), which Adam's
+update does not see (up to its epsilon), and with no gradient clipping nothing else does.
 
 Differs from ppo_baseline.py in: the stopping rule (the trajectory-KL criterion instead of a fixed number
-of epochs), eps 0.15, no gradient clipping, value steps fixed (--value-epochs) instead of one per policy step.
-Paper vs the authors' code: Algorithm 1 prints the k1 estimator, the code uses k3 (our default;
---kl-estimator k1 for the printed one).
+of epochs), eps 0.15, no gradient clipping of either network (as the authors' code; --max-grad-norm clips
+the policy's steps if set). Paper vs the authors' code: Algorithm 1 prints the k1 estimator, the code uses
+k3 (our default; --kl-estimator k1 for the printed one); the code takes one value step per policy step
+(our default, --value-epochs 0), section 4.4 recommends 10 fixed ones (--value-epochs 10).
 """
 
 import time
@@ -38,8 +42,11 @@ class Args:
     """policy Adam learning rate (sets only the speed here: K adapts to it, Table 1)"""
     value_learning_rate: float = 8e-4
     """value Adam learning rate"""
-    lr_warmup_iterations: int = 40
-    """iterations of linear learning-rate warm-up from 0 (0: none)"""
+    lr_warmup_iterations: int = 0
+    """iterations of linear warm-up of the policy's learning rate from 0 (0: none, as the authors' code; the
+    paper's text: 40). It does not shrink with --num-iterations: a run shorter than it never reaches its rate"""
+    value_lr_warmup: bool = False
+    """apply the warm-up to the value's learning rate too (the authors' code warms the policy's only)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.97
@@ -47,11 +54,21 @@ class Args:
     clip_coef: float = 0.15
     """eps of the clipped surrogate, in (0, 1)"""
     max_grad_norm: float = 0.0
-    """clip the gradient norm of each network to this (0: no clipping)"""
-    policy_hidden_sizes: tuple[int, ...] = (64, 64)
-    """hidden layers of the policy MLP (tanh)"""
+    """clip the policy's gradient norm to this, on the policy loss's scale (0: no clipping, Table 5)"""
+    value_max_grad_norm: float = 0.0
+    """clip the value network's gradient norm to this (0: no clipping; the authors' code: 1.0 in the
+    baselines, off in ppo_trajkl)"""
+    policy_hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layers of the policy MLP (tanh; the authors' code behind Table 2: 256 256, the paper's text: 64 64)"""
     value_hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layers of the value MLP (ReLU)"""
+    adv_norm: Literal["trajectory", "batch"] = "trajectory"
+    """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    loss_scale: Literal["trajectory", "sample"] = "trajectory"
+    """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
+    code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
+    adam_eps: float = 1e-8
+    """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
     """bootstrap V(s_T) at a truncation (default: finite horizon, value 0 after the last step, as the paper)"""
     output_dir: str = "runs"
@@ -81,8 +98,9 @@ class Args:
     """if set, in (0, 1]: delta = (1-eps)/(1+eps) * ln(N / c0) instead of --delta (the scaling law)"""
     max_policy_steps: int = 100
     """hard cap on policy steps per batch (logged as kl_cap_hit when reached)"""
-    value_epochs: int = 10
-    """full-batch value steps per batch; 0 couples them to the policy's adaptive K (Table 3)"""
+    value_epochs: int = 0
+    """full-batch value steps per batch; 0 couples them to the policy's adaptive K (the authors' code; Table 3
+    "Adaptive"); section 4.4 recommends 10 (Table 3 "Fixed")"""
     kl_rollback: bool = False
     """keep the last parameters within delta instead of the first beyond it (not in the paper)"""
 
@@ -135,10 +153,10 @@ class Agent(nn.Module):
         return [*self.actor_mean.parameters(), self.actor_logstd]
 
 
-def ppo_clip_loss(ratio, advantages, clip_coef):
-    """-mean min(r A, clip(r, 1-eps, 1+eps) A) over all samples (Schulman et al. 2017 eq. 7; Algorithm 1 line 7)."""
+def ppo_clip_loss(ratio, advantages, clip_coef, loss_denom):
+    """-sum min(r A, clip(r, 1-eps, 1+eps) A) / loss_denom over the flat batch (Schulman et al. 2017 eq. 7)."""
     clipped = torch.clamp(ratio, 1 - clip_coef, 1 + clip_coef)
-    return -torch.min(ratio * advantages, clipped * advantages).mean()
+    return -torch.min(ratio * advantages, clipped * advantages).sum() / loss_denom
 
 
 def main(args):
@@ -150,14 +168,15 @@ def main(args):
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     obs_rms = common.RunningMeanStd((obs_dim,))
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
-    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=1e-5)
-    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=1e-5)
+    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
     global_step = 0
 
     with common.RunLogger(args, __file__) as run:
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
-            value_lr = common.warmup_lr(args.value_learning_rate, iteration, args.lr_warmup_iterations)
+            value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only
+            value_lr = common.warmup_lr(args.value_learning_rate, iteration, value_warmup)
             policy_optimizer.param_groups[0]["lr"], value_optimizer.param_groups[0]["lr"] = lr, value_lr
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
@@ -177,29 +196,31 @@ def main(args):
             )  # fmt: skip
             b = common.flatten(episodes, advantages=advantages, returns=returns, values=values)
             b_obs, b_actions, b_logprobs, b_returns = b["obs"], b["actions"], b["logprobs"], b["returns"]
-            b_advantages = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)  # (M,)
+            b_advantages = common.normalize_advantages(b["advantages"], b["traj"], args.num_envs, args.adv_norm)  # (M,)
 
             # UPDATE NETWORK: Algorithm 1, lines 5-13
             delta = args.delta if args.c0 is None else common.scaling_delta(args.num_envs, args.clip_coef, args.c0)
+            loss_denom = args.num_envs if args.loss_scale == "trajectory" else len(b_obs)  # policy loss: sum / this
 
             def evaluate():
                 """KL estimate of the current parameters and the PPO-clip loss at them (one forward)."""
                 newmean, newstd = agent.policy(b_obs)
                 logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
                 kl_k1, kl_k3 = common.traj_kl(logratio, b["traj"], args.num_envs)
-                return (kl_k3 if args.kl_estimator == "k3" else kl_k1), ppo_clip_loss(
-                    logratio.exp(), b_advantages, args.clip_coef
-                )
+                loss = ppo_clip_loss(logratio.exp(), b_advantages, args.clip_coef, loss_denom)
+                return (kl_k3 if args.kl_estimator == "k3" else kl_k1), loss
 
-            stop = common.kl_early_stopping(evaluate, policy_optimizer, delta, args.max_policy_steps, args.kl_rollback)
-            policy_steps, pg_loss = stop.steps, stop.loss
+            stop = common.kl_early_stopping(
+                evaluate, policy_optimizer, delta, args.max_policy_steps, args.kl_rollback, args.max_grad_norm
+            )
+            policy_steps, pg_loss, grad_norms = stop.steps, stop.loss, stop.grad_norms
             value_steps = args.value_epochs or policy_steps
             extra = {"delta": delta, "kl_kept": stop.kl, "kl_cap_hit": int(stop.cap_hit)}
 
             for _ in range(value_steps):
                 v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
                 common.check_finite("value loss", v_loss)
-                common.grad_step(value_optimizer, v_loss, args.max_grad_norm)
+                common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
             update_s = time.perf_counter() - start
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
@@ -218,7 +239,8 @@ def main(args):
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
                 "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_loss,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
-                "learning_rate": lr, "value_learning_rate": value_lr, **extra,
+                "learning_rate": lr, "value_learning_rate": value_lr,
+                **common.clip_stats(grad_norms, args.max_grad_norm), **extra,
                 "sps": int(episodes.lengths.sum()) / (rollout_s + update_s),
                 "rollout_s": rollout_s, "update_s": update_s,
             })  # fmt: skip

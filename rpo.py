@@ -14,6 +14,7 @@ rescaling, the next step's advantage (we use the same normalised advantages in b
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn as nn
@@ -36,8 +37,11 @@ class Args:
     """policy Adam learning rate"""
     value_learning_rate: float = 8e-4
     """value Adam learning rate"""
-    lr_warmup_iterations: int = 40
-    """iterations of linear learning-rate warm-up from 0 (0: none)"""
+    lr_warmup_iterations: int = 0
+    """iterations of linear warm-up of the policy's learning rate from 0 (0: none, as the authors' code; the
+    paper's text: 40). It does not shrink with --num-iterations: a run shorter than it never reaches its rate"""
+    value_lr_warmup: bool = False
+    """apply the warm-up to the value's learning rate too (the authors' code warms the policy's only)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.97
@@ -45,11 +49,21 @@ class Args:
     clip_coef: float = 0.2
     """eps of the clipped surrogate, in (0, 1)"""
     max_grad_norm: float = 1.85
-    """clip the gradient norm of each network to this (0: no clipping)"""
-    policy_hidden_sizes: tuple[int, ...] = (64, 64)
-    """hidden layers of the policy MLP (tanh)"""
+    """clip the policy's gradient norm to this, on the policy loss's scale (0: no clipping)"""
+    value_max_grad_norm: float = 1.0
+    """clip the value network's gradient norm to this (0: no clipping; the authors' code: 1.0 in the
+    baselines, off in ppo_trajkl)"""
+    policy_hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layers of the policy MLP (tanh; the authors' code behind Table 2: 256 256, the paper's text: 64 64)"""
     value_hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layers of the value MLP (ReLU)"""
+    adv_norm: Literal["trajectory", "batch"] = "trajectory"
+    """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    loss_scale: Literal["trajectory", "sample"] = "trajectory"
+    """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
+    code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
+    adam_eps: float = 1e-8
+    """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
     """bootstrap V(s_T) at a truncation (default: finite horizon, value 0 after the last step, as the paper)"""
     output_dir: str = "runs"
@@ -126,15 +140,22 @@ class Agent(nn.Module):
         return [*self.actor_mean.parameters(), self.actor_logstd]
 
 
-def rpo_loss(ratio, advantages, traj, clip_coef, clip_coef1, beta):
-    """-[mean L0 + beta mean L1] (Gan et al. 2024) on the flat batch. traj (M,): each sample's episode; an episode's
-    samples are contiguous and in time order, so (i, i+1) is a pair (t, t+1) exactly when traj[i] == traj[i+1]."""
+def rpo_loss(ratio, advantages, traj, num_traj, clip_coef, clip_coef1, beta, loss_scale):
+    """RPO's loss (Gan et al. 2024) on the flat batch. traj (M,): each sample's episode; an episode's samples are
+    contiguous and in time order, so (i, i+1) is a pair (t, t+1) exactly when traj[i] == traj[i+1].
+    loss_scale "trajectory": -sum_j [mean_t L0 + beta mean_pairs L1] over each trajectory j (the authors' code);
+    "sample": -[mean L0 + beta mean L1] over all samples and all pairs."""
     clipped = torch.clamp(ratio, 1 - clip_coef, 1 + clip_coef)
     l0 = torch.min(ratio * advantages, clipped * advantages)  # (M,)
     pair = traj[1:] == traj[:-1]  # (M-1,) False across an episode end
     clipped1 = torch.clamp(ratio[1:], 1 - clip_coef1, 1 + clip_coef1)
     l1 = torch.min(ratio[:-1] * ratio[1:] * advantages[1:], clipped[:-1] * clipped1 * advantages[1:])[pair]
-    return -(l0.mean() + beta * l1.sum() / max(1, l1.numel()))
+    if loss_scale == "sample":
+        return -(l0.mean() + beta * l1.sum() / max(1, l1.numel()))
+    steps = torch.bincount(traj, minlength=num_traj).to(l0.dtype)  # (N,); a trajectory of T steps has T - 1 pairs
+    l0_traj = torch.zeros(num_traj, dtype=l0.dtype).index_add(0, traj, l0) / steps.clamp(min=1)
+    l1_traj = torch.zeros(num_traj, dtype=l0.dtype).index_add(0, traj[1:][pair], l1) / (steps - 1).clamp(min=1)
+    return -(l0_traj + beta * l1_traj).sum()
 
 
 def main(args):
@@ -146,14 +167,15 @@ def main(args):
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     obs_rms = common.RunningMeanStd((obs_dim,))
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
-    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=1e-5)
-    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=1e-5)
+    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
     global_step = 0
 
     with common.RunLogger(args, __file__) as run:
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
-            value_lr = common.warmup_lr(args.value_learning_rate, iteration, args.lr_warmup_iterations)
+            value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only
+            value_lr = common.warmup_lr(args.value_learning_rate, iteration, value_warmup)
             policy_optimizer.param_groups[0]["lr"], value_optimizer.param_groups[0]["lr"] = lr, value_lr
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
@@ -173,10 +195,10 @@ def main(args):
             )  # fmt: skip
             b = common.flatten(episodes, advantages=advantages, returns=returns, values=values)
             b_obs, b_actions, b_logprobs, b_returns = b["obs"], b["actions"], b["logprobs"], b["returns"]
-            b_advantages = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)  # (M,)
+            b_advantages = common.normalize_advantages(b["advantages"], b["traj"], args.num_envs, args.adv_norm)  # (M,)
 
             # UPDATE NETWORK: K full-batch epochs, optionally stopped early on the per-state KL
-            policy_steps, pg_loss = 0, float("nan")
+            policy_steps, pg_loss, grad_norms = 0, float("nan"), []
             for _ in range(args.update_epochs):
                 newmean, newstd = agent.policy(b_obs)
                 logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
@@ -184,9 +206,12 @@ def main(args):
                     with torch.no_grad():
                         if common.gaussian_kl(b["means"], b["stds"], newmean, newstd).mean() > args.target_kl:
                             break
-                loss = rpo_loss(logratio.exp(), b_advantages, b["traj"], args.clip_coef, args.clip_coef1, args.beta)
+                loss = rpo_loss(
+                    logratio.exp(), b_advantages, b["traj"], args.num_envs,
+                    args.clip_coef, args.clip_coef1, args.beta, args.loss_scale,
+                )  # fmt: skip
                 pg_loss = common.check_finite("policy loss", loss)
-                common.grad_step(policy_optimizer, loss, args.max_grad_norm)
+                grad_norms.append(common.grad_step(policy_optimizer, loss, args.max_grad_norm))
                 policy_steps += 1
             value_steps = policy_steps
             extra = {}
@@ -194,7 +219,7 @@ def main(args):
             for _ in range(value_steps):
                 v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
                 common.check_finite("value loss", v_loss)
-                common.grad_step(value_optimizer, v_loss, args.max_grad_norm)
+                common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
             update_s = time.perf_counter() - start
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
@@ -213,7 +238,8 @@ def main(args):
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
                 "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_loss,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
-                "learning_rate": lr, "value_learning_rate": value_lr, **extra,
+                "learning_rate": lr, "value_learning_rate": value_lr,
+                **common.clip_stats(grad_norms, args.max_grad_norm), **extra,
                 "sps": int(episodes.lengths.sum()) / (rollout_s + update_s),
                 "rollout_s": rollout_s, "update_s": update_s,
             })  # fmt: skip

@@ -1,18 +1,20 @@
 """Supervised Policy Update, SPU (Vuong et al. 2018, "Supervised Policy Update for Deep Reinforcement
 Learning", section 5 with the KL(pi_theta || pi_old) constraints), one of the paper's tuned baselines (Table 5).
 
-Loss: L = mean[(KL(s) - r A / lambda) * 1{KL(s) < eps}] with KL(s) = KL(pi_theta || pi_old)(s) the exact
-per-state KL of the diagonal Gaussian and the mask recomputed at every step, without gradient (`spu_loss`).
-Full-batch steps (one value step each) until the batch-mean KL(s) exceeds delta, at most --update-epochs.
+Loss: L = sum[(kl - r A / lambda) * 1{kl <= eps}] / N with kl a per-sample divergence of pi_theta from pi_old
+and the mask recomputed at every step, without gradient (`spu_loss`). Full-batch steps (one value step each)
+until the batch-mean kl exceeds delta, at most --update-epochs. Differs from ppo_baseline.py in: the loss
+(--clip-coef only sets the logged clip fraction), the stopping rule, 15 epochs at most, grad-norm 0.9 (Table 5).
 
-Differs from ppo_baseline.py in: the loss (--clip-coef only sets the logged clip fraction), the stopping rule
-(mean reverse KL > delta), 15 epochs at most, grad-norm 0.9 (Table 5). The paper's authors' code estimates
-the per-state KL from log-probabilities; we use the exact
-Gaussian KL (the rollout stores the old mean and std).
+Which kl: `--kl-estimate sample` (default) is the authors' 0.5 (log r)^2 per sample, on which Table 5's eps and
+delta were tuned; `--kl-estimate exact` is Vuong et al.'s per-state KL(pi_theta || pi_old)(s) of the diagonal
+Gaussians (the rollout stores the old mean and std). Both are >= 0 and 0 at r = 1; the sample estimate sees
+only the sampled action, so it also masks states whose KL is small but whose action's ratio moved.
 """
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn as nn
@@ -35,8 +37,11 @@ class Args:
     """policy Adam learning rate"""
     value_learning_rate: float = 8e-4
     """value Adam learning rate"""
-    lr_warmup_iterations: int = 40
-    """iterations of linear learning-rate warm-up from 0 (0: none)"""
+    lr_warmup_iterations: int = 0
+    """iterations of linear warm-up of the policy's learning rate from 0 (0: none, as the authors' code; the
+    paper's text: 40). It does not shrink with --num-iterations: a run shorter than it never reaches its rate"""
+    value_lr_warmup: bool = False
+    """apply the warm-up to the value's learning rate too (the authors' code warms the policy's only)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.97
@@ -44,11 +49,21 @@ class Args:
     clip_coef: float = 0.2
     """eps of the clipped surrogate, in (0, 1)"""
     max_grad_norm: float = 0.9
-    """clip the gradient norm of each network to this (0: no clipping)"""
-    policy_hidden_sizes: tuple[int, ...] = (64, 64)
-    """hidden layers of the policy MLP (tanh)"""
+    """clip the policy's gradient norm to this, on the policy loss's scale (0: no clipping)"""
+    value_max_grad_norm: float = 1.0
+    """clip the value network's gradient norm to this (0: no clipping; the authors' code: 1.0 in the
+    baselines, off in ppo_trajkl)"""
+    policy_hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layers of the policy MLP (tanh; the authors' code behind Table 2: 256 256, the paper's text: 64 64)"""
     value_hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layers of the value MLP (ReLU)"""
+    adv_norm: Literal["trajectory", "batch"] = "trajectory"
+    """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    loss_scale: Literal["trajectory", "sample"] = "trajectory"
+    """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
+    code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
+    adam_eps: float = 1e-8
+    """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
     """bootstrap V(s_T) at a truncation (default: finite horizon, value 0 after the last step, as the paper)"""
     output_dir: str = "runs"
@@ -73,9 +88,12 @@ class Args:
     update_epochs: int = 15
     """K: full-batch policy steps per batch (each with one value step)"""
     delta: float = 0.1
-    """stop the epochs once the batch-mean KL(pi_theta || pi_old)(s) exceeds it (SPU's delta, > 0)"""
+    """stop the epochs once the batch-mean kl exceeds it (SPU's delta, > 0)"""
     kl_eps: float = 0.04
-    """per-state bound: samples whose KL(pi_theta || pi_old)(s) >= kl_eps leave the loss (SPU's epsilon, > 0)"""
+    """per-sample bound: samples whose kl > kl_eps leave the loss (SPU's epsilon, > 0)"""
+    kl_estimate: Literal["sample", "exact"] = "sample"
+    """kl per sample: the authors' 0.5 (log r)^2 (Table 5 was tuned on it), or the exact per-state
+    KL(pi_theta || pi_old)(s) of Vuong et al. 2018 (see the header)"""
     lam: float = 1.9
     """SPU's lambda: the advantage term is r A / lambda (> 0)"""
 
@@ -124,15 +142,20 @@ class Agent(nn.Module):
         return [*self.actor_mean.parameters(), self.actor_logstd]
 
 
-def spu_loss(ratio, advantages, kl, delta, kl_eps, lam):
-    """mean[(kl - r A / lambda) * 1{kl < eps}] over all M samples (Vuong et al. 2018, section 5), and the stopping
+def spu_loss(ratio, advantages, kl, delta, kl_eps, lam, loss_denom):
+    """sum[(kl - r A / lambda) * 1{kl <= eps}] / loss_denom (Vuong et al. 2018, section 5), and the stopping
     rule: True once the batch-mean kl exceeds delta (a NaN kl does not stop: it fails in the loss check).
 
-    ratio, advantages, kl: (M,); kl is the per-state KL(pi_theta || pi_old)(s), with its graph. The mask is
-    computed without gradient: a state whose KL reached eps stops pulling the policy either way.
+    ratio, advantages, kl: (M,); kl with its graph. The mask is computed without gradient: a sample whose kl
+    passed eps stops pulling the policy either way.
     """
-    mask = (kl.detach() < kl_eps).to(kl.dtype)  # (M,)
-    return ((kl - ratio * advantages / lam) * mask).mean(), bool(kl.detach().mean() > delta)
+    mask = (kl.detach() <= kl_eps).to(kl.dtype)  # (M,)
+    return ((kl - ratio * advantages / lam) * mask).sum() / loss_denom, bool(kl.detach().mean() > delta)
+
+
+def spu_kl(logratio, b, newmean, newstd, kl_estimate):
+    """(M,) kl per sample, with its graph: 0.5 (log r)^2 (sample) or KL(pi_theta || pi_old)(s) (exact)."""
+    return 0.5 * logratio**2 if kl_estimate == "sample" else common.gaussian_kl(newmean, newstd, b["means"], b["stds"])
 
 
 def main(args):
@@ -144,14 +167,15 @@ def main(args):
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     obs_rms = common.RunningMeanStd((obs_dim,))
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
-    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=1e-5)
-    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=1e-5)
+    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
     global_step = 0
 
     with common.RunLogger(args, __file__) as run:
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
-            value_lr = common.warmup_lr(args.value_learning_rate, iteration, args.lr_warmup_iterations)
+            value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only
+            value_lr = common.warmup_lr(args.value_learning_rate, iteration, value_warmup)
             policy_optimizer.param_groups[0]["lr"], value_optimizer.param_groups[0]["lr"] = lr, value_lr
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
@@ -171,27 +195,32 @@ def main(args):
             )  # fmt: skip
             b = common.flatten(episodes, advantages=advantages, returns=returns, values=values)
             b_obs, b_actions, b_logprobs, b_returns = b["obs"], b["actions"], b["logprobs"], b["returns"]
-            b_advantages = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)  # (M,)
+            b_advantages = common.normalize_advantages(b["advantages"], b["traj"], args.num_envs, args.adv_norm)  # (M,)
 
             # UPDATE NETWORK: SPU's full-batch epochs, stopped once the mean KL(pi_theta || pi_old) exceeds delta
-            policy_steps, pg_loss = 0, float("nan")
+            loss_denom = args.num_envs if args.loss_scale == "trajectory" else len(b_obs)  # policy loss: sum / this
+            policy_steps, pg_loss, grad_norms = 0, float("nan"), []
             for _ in range(args.update_epochs):
                 newmean, newstd = agent.policy(b_obs)
                 logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
-                kl = common.gaussian_kl(newmean, newstd, b["means"], b["stds"])  # (M,) KL(pi_theta || pi_old)(s)
-                loss, stop = spu_loss(logratio.exp(), b_advantages, kl, args.delta, args.kl_eps, args.lam)
+                kl = spu_kl(logratio, b, newmean, newstd, args.kl_estimate)  # (M,)
+                loss, stop = spu_loss(logratio.exp(), b_advantages, kl, args.delta, args.kl_eps, args.lam, loss_denom)
                 if stop:
                     break
                 pg_loss = common.check_finite("policy loss", loss)
-                common.grad_step(policy_optimizer, loss, args.max_grad_norm)
+                grad_norms.append(common.grad_step(policy_optimizer, loss, args.max_grad_norm))
                 policy_steps += 1
+            with torch.no_grad():  # the mask and the stopping statistic at the kept parameters
+                newmean, newstd = agent.policy(b_obs)
+                logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
+                kl = spu_kl(logratio, b, newmean, newstd, args.kl_estimate)
             value_steps = policy_steps
-            extra = {"masked_frac": (kl >= args.kl_eps).float().mean().item(), "kl_reverse": kl.mean().item()}
+            extra = {"masked_frac": (kl > args.kl_eps).float().mean().item(), "kl_spu": kl.mean().item()}
 
             for _ in range(value_steps):
                 v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
                 common.check_finite("value loss", v_loss)
-                common.grad_step(value_optimizer, v_loss, args.max_grad_norm)
+                common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
             update_s = time.perf_counter() - start
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
@@ -210,7 +239,8 @@ def main(args):
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
                 "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_loss,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
-                "learning_rate": lr, "value_learning_rate": value_lr, **extra,
+                "learning_rate": lr, "value_learning_rate": value_lr,
+                **common.clip_stats(grad_norms, args.max_grad_norm), **extra,
                 "sps": int(episodes.lengths.sum()) / (rollout_s + update_s),
                 "rollout_s": rollout_s, "update_s": update_s,
             })  # fmt: skip

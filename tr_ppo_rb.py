@@ -1,19 +1,22 @@
 """Truly PPO with trust-region-based clipping and rollback, TR-PPO-RB (Wang et al. 2020, "Truly Proximal
 Policy Optimization", section 5), one of the paper's tuned baselines (Table 5).
 
-Objective per sample, with the exact per-state KL(pi_old || pi_theta)(s) of the diagonal Gaussian:
-F = -alpha r A + (1 + alpha) A where KL(s) >= delta and r A > A (r moved in the improving direction), else
-F = r A; loss -mean F (`tr_ppo_rb_loss`). The rollback's gradient pushes r back towards 1; its constant keeps
-F continuous where r A = A. Fixed --update-epochs full-batch steps per batch, each with one value step.
+Objective per sample: F = -alpha r A + (1 + alpha) A where kl >= delta and r A >= A (r moved in the improving
+direction), else F = r A; loss -sum F / N (`tr_ppo_rb_loss`). The rollback's gradient pushes r back towards 1;
+its constant keeps F continuous where r A = A. Fixed --update-epochs full-batch steps per batch, each with one
+value step. Differs from ppo_baseline.py in: the loss (--clip-coef only sets the logged clip fraction), lr 1e-4,
+16 epochs, grad-norm 1.9 (Table 5).
 
-Differs from ppo_baseline.py in: the loss (--clip-coef only sets the logged clip fraction), lr 1e-4, 16 epochs,
-grad-norm 1.9 (Table 5). The paper's authors' code tests a signed per-sample log-ratio >= delta, which never
-fires for positive advantages; we test the rule as published, on the exact
-Gaussian KL (the rollout stores the old mean and std).
+Which kl: `--kl-estimate sample` (default) is the authors' signed per-sample estimate kl = -log r, on which Table
+5's delta was tuned. It reaches delta only where r <= e^-delta, and r A >= A then needs A <= 0: it rolls back
+only negative advantages whose probability fell too far, never a positive advantage pushed up. `--kl-estimate
+exact` is Wang et al.'s per-state KL(pi_old || pi_theta)(s) of the diagonal Gaussians (the rollout stores the
+old mean and std), which fires for both signs of A; at delta 0.1 it rarely reaches delta in a run.
 """
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn as nn
@@ -36,8 +39,11 @@ class Args:
     """policy Adam learning rate"""
     value_learning_rate: float = 8e-4
     """value Adam learning rate"""
-    lr_warmup_iterations: int = 40
-    """iterations of linear learning-rate warm-up from 0 (0: none)"""
+    lr_warmup_iterations: int = 0
+    """iterations of linear warm-up of the policy's learning rate from 0 (0: none, as the authors' code; the
+    paper's text: 40). It does not shrink with --num-iterations: a run shorter than it never reaches its rate"""
+    value_lr_warmup: bool = False
+    """apply the warm-up to the value's learning rate too (the authors' code warms the policy's only)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.97
@@ -45,11 +51,21 @@ class Args:
     clip_coef: float = 0.2
     """eps of the clipped surrogate, in (0, 1)"""
     max_grad_norm: float = 1.9
-    """clip the gradient norm of each network to this (0: no clipping)"""
-    policy_hidden_sizes: tuple[int, ...] = (64, 64)
-    """hidden layers of the policy MLP (tanh)"""
+    """clip the policy's gradient norm to this, on the policy loss's scale (0: no clipping)"""
+    value_max_grad_norm: float = 1.0
+    """clip the value network's gradient norm to this (0: no clipping; the authors' code: 1.0 in the
+    baselines, off in ppo_trajkl)"""
+    policy_hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layers of the policy MLP (tanh; the authors' code behind Table 2: 256 256, the paper's text: 64 64)"""
     value_hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layers of the value MLP (ReLU)"""
+    adv_norm: Literal["trajectory", "batch"] = "trajectory"
+    """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    loss_scale: Literal["trajectory", "sample"] = "trajectory"
+    """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
+    code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
+    adam_eps: float = 1e-8
+    """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
     """bootstrap V(s_T) at a truncation (default: finite horizon, value 0 after the last step, as the paper)"""
     output_dir: str = "runs"
@@ -74,7 +90,10 @@ class Args:
     update_epochs: int = 16
     """K: full-batch policy steps per batch (each with one value step)"""
     delta: float = 0.1
-    """trust region: samples whose state has KL(pi_old || pi_theta)(s) >= delta may be rolled back (> 0)"""
+    """trust region: samples whose kl >= delta may be rolled back (> 0)"""
+    kl_estimate: Literal["sample", "exact"] = "sample"
+    """kl per sample: the authors' signed -log r (Table 5 was tuned on it), or the exact per-state
+    KL(pi_old || pi_theta)(s) of Wang et al. 2020 (see the header)"""
     alpha: float = 0.2
     """rollback slope: the objective there is -alpha r A + const (>= 0; 0 is TR-PPO's flat clipping)"""
 
@@ -123,15 +142,21 @@ class Agent(nn.Module):
         return [*self.actor_mean.parameters(), self.actor_logstd]
 
 
-def tr_ppo_rb_loss(ratio, advantages, kl, delta, alpha):
-    """-mean F over all samples (Wang et al. 2020, TR-PPO-RB), and the (M,) bool mask of rolled-back samples.
+def tr_ppo_rb_loss(ratio, advantages, kl, delta, alpha, loss_denom):
+    """-sum F / loss_denom over the flat batch (Wang et al. 2020, TR-PPO-RB), and the (M,) bool rollback mask.
 
-    ratio, advantages, kl: (M,); kl is the per-state KL(pi_old || pi_theta)(s). Rolled back where kl >= delta
-    and r A > A (= r_old A, r_old = 1), for either sign of A: F = -alpha r A + (1 + alpha) A there, else r A.
+    ratio, advantages, kl: (M,), kl without gradient. Rolled back where kl >= delta and r A >= A (= r_old A,
+    r_old = 1): F = -alpha r A + (1 + alpha) A there, else r A.
     """
-    rollback = (kl >= delta) & (ratio * advantages > advantages)
+    rollback = (kl >= delta) & (ratio * advantages >= advantages)
     objective = torch.where(rollback, -alpha * ratio * advantages + (1 + alpha) * advantages, ratio * advantages)
-    return -objective.mean(), rollback
+    return -objective.sum() / loss_denom, rollback
+
+
+def sample_kl(logratio, b, newmean, newstd, kl_estimate):
+    """(M,) kl per sample, without gradient: -log r (sample) or KL(pi_old || pi_theta)(s) (exact)."""
+    with torch.no_grad():
+        return -logratio if kl_estimate == "sample" else common.gaussian_kl(b["means"], b["stds"], newmean, newstd)
 
 
 def main(args):
@@ -143,14 +168,15 @@ def main(args):
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     obs_rms = common.RunningMeanStd((obs_dim,))
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
-    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=1e-5)
-    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=1e-5)
+    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
     global_step = 0
 
     with common.RunLogger(args, __file__) as run:
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
-            value_lr = common.warmup_lr(args.value_learning_rate, iteration, args.lr_warmup_iterations)
+            value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only
+            value_lr = common.warmup_lr(args.value_learning_rate, iteration, value_warmup)
             policy_optimizer.param_groups[0]["lr"], value_optimizer.param_groups[0]["lr"] = lr, value_lr
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
@@ -170,26 +196,31 @@ def main(args):
             )  # fmt: skip
             b = common.flatten(episodes, advantages=advantages, returns=returns, values=values)
             b_obs, b_actions, b_logprobs, b_returns = b["obs"], b["actions"], b["logprobs"], b["returns"]
-            b_advantages = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)  # (M,)
+            b_advantages = common.normalize_advantages(b["advantages"], b["traj"], args.num_envs, args.adv_norm)  # (M,)
 
             # UPDATE NETWORK: K full-batch epochs on the TR-PPO-RB loss, its mask recomputed at every step
-            policy_steps, pg_loss = 0, float("nan")
+            loss_denom = args.num_envs if args.loss_scale == "trajectory" else len(b_obs)  # policy loss: sum / this
+            policy_steps, pg_loss, grad_norms = 0, float("nan"), []
             for _ in range(args.update_epochs):
                 newmean, newstd = agent.policy(b_obs)
                 logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
-                with torch.no_grad():
-                    kl = common.gaussian_kl(b["means"], b["stds"], newmean, newstd)  # (M,) KL(pi_old || pi_theta)(s)
-                loss, rollback = tr_ppo_rb_loss(logratio.exp(), b_advantages, kl, args.delta, args.alpha)
+                kl = sample_kl(logratio, b, newmean, newstd, args.kl_estimate)  # (M,)
+                loss, rollback = tr_ppo_rb_loss(logratio.exp(), b_advantages, kl, args.delta, args.alpha, loss_denom)
                 pg_loss = common.check_finite("policy loss", loss)
-                common.grad_step(policy_optimizer, loss, args.max_grad_norm)
+                grad_norms.append(common.grad_step(policy_optimizer, loss, args.max_grad_norm))
                 policy_steps += 1
+            with torch.no_grad():  # the rule at the kept parameters, after the last step
+                newmean, newstd = agent.policy(b_obs)
+                logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
+                kl = sample_kl(logratio, b, newmean, newstd, args.kl_estimate)
+                _, rollback = tr_ppo_rb_loss(logratio.exp(), b_advantages, kl, args.delta, args.alpha, loss_denom)
             value_steps = policy_steps
-            extra = {"rollback_frac": rollback.float().mean().item()}  # at the last step
+            extra = {"rollback_frac": rollback.float().mean().item()}  # rolled back at the kept parameters
 
             for _ in range(value_steps):
                 v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
                 common.check_finite("value loss", v_loss)
-                common.grad_step(value_optimizer, v_loss, args.max_grad_norm)
+                common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
             update_s = time.perf_counter() - start
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
@@ -208,7 +239,8 @@ def main(args):
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
                 "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_loss,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
-                "learning_rate": lr, "value_learning_rate": value_lr, **extra,
+                "learning_rate": lr, "value_learning_rate": value_lr,
+                **common.clip_stats(grad_norms, args.max_grad_norm), **extra,
                 "sps": int(episodes.lengths.sum()) / (rollout_s + update_s),
                 "rollout_s": rollout_s, "update_s": update_s,
             })  # fmt: skip

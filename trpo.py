@@ -1,20 +1,25 @@
 """Trust Region Policy Optimization, TRPO (Schulman et al. 2015, section 6 and Appendix C), one of the paper's
 tuned baselines (Table 5).
 
-Policy: maximise mean(r A) subject to mean_s KL(pi_old || pi_theta)(s) <= max_kl, the exact per-state KL of the
-diagonal Gaussian (`trpo_step`): Fisher-vector products by double backprop through the mean KL plus damping,
---cg-iters conjugate-gradient iterations for x = (F + damping I)^-1 g, full step sqrt(2 max_kl / x^T F x) x, and
-a backtracking line search that keeps the first fraction within max_kl whose surrogate improves, else the old
-policy (logged: step_accepted 0). One such step per batch, then --value-epochs full-batch value Adam steps.
+Policy: maximise L = sum(r A) / N subject to KL <= max_kl (`trpo_step`): Fisher-vector products by double
+backprop through the mean KL plus damping, --cg-iters conjugate-gradient iterations for x = (F + damping I)^-1 g,
+full step sqrt(2 max_kl / x^T F x) x, and a backtracking line search that keeps the first fraction within max_kl
+whose surrogate improves, else the old policy (logged: step_accepted 0). One such step per batch, then
+--value-epochs full-batch value Adam steps. The step does not depend on the surrogate's scale.
+
+Which KL: `--kl-estimate sample` (default) is the authors' mean over samples of log pi_old - log pi_theta, on
+which Table 5's max_kl was tuned: 0 with zero gradient at pi_old, its Hessian there a sampled Fisher matrix, and
+it can be negative after a step. `--kl-estimate exact` is Schulman et al.'s mean per-state KL(pi_old || pi_theta)
+of the diagonal Gaussians (the rollout stores the old mean and std), whose Hessian at pi_old is the Fisher.
 
 Differs from ppo_baseline.py in: the policy update (--learning-rate is unused, --clip-coef only sets the logged
-clip fraction), 15 value epochs, no gradient clipping (Table 5, whose lr 1e-2 reached no optimiser in the
-authors' code). That code estimates the per-state KL from log-probabilities; we use the exact
-Gaussian KL (the rollout stores the old mean and std).
+clip fraction), 15 value epochs, no policy gradient clipping (Table 5, whose lr 1e-2 reached no optimiser in the
+authors' code).
 """
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn as nn
@@ -38,8 +43,11 @@ class Args:
     """unused by TRPO (its step length comes from --max-kl); kept so that every script has the same skeleton"""
     value_learning_rate: float = 8e-4
     """value Adam learning rate"""
-    lr_warmup_iterations: int = 40
-    """iterations of linear learning-rate warm-up from 0 (0: none)"""
+    lr_warmup_iterations: int = 0
+    """iterations of linear warm-up of the policy's learning rate from 0 (0: none, as the authors' code; the
+    paper's text: 40). It does not shrink with --num-iterations: a run shorter than it never reaches its rate"""
+    value_lr_warmup: bool = False
+    """apply the warm-up to the value's learning rate too (the authors' code warms the policy's only)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.97
@@ -47,11 +55,21 @@ class Args:
     clip_coef: float = 0.2
     """eps of the clipped surrogate, in (0, 1)"""
     max_grad_norm: float = 0.0
-    """clip the value network's gradient norm to this (0: no clipping; the TRPO policy step is never clipped)"""
-    policy_hidden_sizes: tuple[int, ...] = (64, 64)
-    """hidden layers of the policy MLP (tanh)"""
+    """unused by TRPO (its policy step is never clipped); kept so that every script has the same skeleton"""
+    value_max_grad_norm: float = 1.0
+    """clip the value network's gradient norm to this (0: no clipping; the authors' code: 1.0 in the
+    baselines, off in ppo_trajkl)"""
+    policy_hidden_sizes: tuple[int, ...] = (256, 256)
+    """hidden layers of the policy MLP (tanh; the authors' code behind Table 2: 256 256, the paper's text: 64 64)"""
     value_hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layers of the value MLP (ReLU)"""
+    adv_norm: Literal["trajectory", "batch"] = "trajectory"
+    """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    loss_scale: Literal["trajectory", "sample"] = "trajectory"
+    """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
+    code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
+    adam_eps: float = 1e-8
+    """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
     """bootstrap V(s_T) at a truncation (default: finite horizon, value 0 after the last step, as the paper)"""
     output_dir: str = "runs"
@@ -74,7 +92,10 @@ class Args:
     """Weights & Biases project, with --track"""
 
     max_kl: float = 0.03
-    """trust region: bound on the mean per-state KL(pi_old || pi_theta) after the step (> 0)"""
+    """trust region: bound on the KL estimate after the step (> 0)"""
+    kl_estimate: Literal["sample", "exact"] = "sample"
+    """KL: the authors' mean of log pi_old - log pi_theta over samples (Table 5 was tuned on it), or the exact
+    mean per-state KL(pi_old || pi_theta) of Schulman et al. 2015 (see the header)"""
     cg_iters: int = 8
     """conjugate-gradient iterations for the step direction (fewer once the squared residual is below 1e-10)"""
     cg_damping: float = 0.1
@@ -134,9 +155,9 @@ class Agent(nn.Module):
         return [*self.actor_mean.parameters(), self.actor_logstd]
 
 
-def surrogate_loss(ratio, advantages):
-    """-L(theta) = -mean(r A) over all samples (Schulman et al. 2015, eq. 14, with GAE advantages)."""
-    return -(ratio * advantages).mean()
+def surrogate_loss(ratio, advantages, loss_denom):
+    """-L(theta) = -sum(r A) / loss_denom over the flat batch (Schulman et al. 2015, eq. 14, with GAE advantages)."""
+    return -(ratio * advantages).sum() / loss_denom
 
 
 def fisher_vector_product(mean_kl, params, damping):
@@ -164,18 +185,25 @@ def conjugate_gradient(matvec, b, iters, residual_tol=1e-10):
     return x
 
 
-def trpo_step(policy, params, b, advantages, max_kl, damping, cg_iters, backtrack_coef, backtrack_iters):
+def trpo_step(
+    policy, params, b, advantages, loss_denom, kl_estimate, max_kl, damping, cg_iters, backtrack_coef, backtrack_iters
+):
     """One TRPO update of params in place (section 6, Appendix C). Returns (policy loss kept, stats dict).
 
     policy(obs) -> (mean, std); b: the flat batch (obs, actions, logprobs, pi_old's means, stds); advantages (M,).
     x = (F + damping I)^-1 g by CG, g the surrogate's gradient, full step sqrt(2 max_kl / x^T (F + damping I) x) x;
-    the first fraction backtrack_coef^i (i < backtrack_iters) with mean KL(pi_old || pi_theta) <= max_kl and a
-    surrogate above the old one is kept, else the old params."""
+    the first fraction backtrack_coef^i (i < backtrack_iters) with the KL estimate <= max_kl and a surrogate above
+    the old one is kept, else the old params. kl_estimate: "sample", mean(log pi_old - log pi_theta) over the
+    samples (the authors' code), or "exact", the mean per-state KL(pi_old || pi_theta) of the Gaussians."""
 
     def evaluate():
         mean, std = policy(b["obs"])
-        ratio = (common.gaussian_logprob(mean, std, b["actions"]) - b["logprobs"]).exp()  # (M,)
-        return surrogate_loss(ratio, advantages), common.gaussian_kl(b["means"], b["stds"], mean, std).mean()
+        logratio = common.gaussian_logprob(mean, std, b["actions"]) - b["logprobs"]  # (M,)
+        if kl_estimate == "sample":
+            kl = -logratio.mean()
+        else:
+            kl = common.gaussian_kl(b["means"], b["stds"], mean, std).mean()
+        return surrogate_loss(logratio.exp(), advantages, loss_denom), kl
 
     def set_params(vector):
         for p, v in zip(params, torch.split(vector, [p.numel() for p in params])):
@@ -209,14 +237,15 @@ def main(args):
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     obs_rms = common.RunningMeanStd((obs_dim,))
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
-    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=1e-5)
-    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=1e-5)
+    policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
+    value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
     global_step = 0
 
     with common.RunLogger(args, __file__) as run:
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
-            value_lr = common.warmup_lr(args.value_learning_rate, iteration, args.lr_warmup_iterations)
+            value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only
+            value_lr = common.warmup_lr(args.value_learning_rate, iteration, value_warmup)
             policy_optimizer.param_groups[0]["lr"], value_optimizer.param_groups[0]["lr"] = lr, value_lr
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
@@ -236,19 +265,20 @@ def main(args):
             )  # fmt: skip
             b = common.flatten(episodes, advantages=advantages, returns=returns, values=values)
             b_obs, b_actions, b_logprobs, b_returns = b["obs"], b["actions"], b["logprobs"], b["returns"]
-            b_advantages = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)  # (M,)
+            b_advantages = common.normalize_advantages(b["advantages"], b["traj"], args.num_envs, args.adv_norm)  # (M,)
 
             # UPDATE NETWORK: one TRPO step of the policy, then a fixed number of value epochs
+            loss_denom = args.num_envs if args.loss_scale == "trajectory" else len(b_obs)  # policy loss: sum / this
             pg_loss, extra = trpo_step(
-                agent.policy, agent.policy_parameters(), b, b_advantages,
+                agent.policy, agent.policy_parameters(), b, b_advantages, loss_denom, args.kl_estimate,
                 args.max_kl, args.cg_damping, args.cg_iters, args.backtrack_coef, args.backtrack_iters,
             )  # fmt: skip
-            policy_steps, value_steps = extra["step_accepted"], args.value_epochs
+            policy_steps, value_steps, grad_norms = extra["step_accepted"], args.value_epochs, []
 
             for _ in range(value_steps):
                 v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
                 common.check_finite("value loss", v_loss)
-                common.grad_step(value_optimizer, v_loss, args.max_grad_norm)
+                common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
             update_s = time.perf_counter() - start
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
@@ -267,7 +297,8 @@ def main(args):
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
                 "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_loss,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
-                "learning_rate": lr, "value_learning_rate": value_lr, **extra,
+                "learning_rate": lr, "value_learning_rate": value_lr,
+                **common.clip_stats(grad_norms, args.max_grad_norm), **extra,
                 "sps": int(episodes.lengths.sum()) / (rollout_s + update_s),
                 "rollout_s": rollout_s, "update_s": update_s,
             })  # fmt: skip

@@ -9,12 +9,14 @@ from common.rollout import (
     gae,
     gaussian_kl,
     gaussian_logprob,
+    normalize_advantages,
     numpy_actor,
 )
 from common.run import (
     RunLogger,
     check_common_args,
     check_finite,
+    clip_stats,
     grad_step,
     require,
     save_and_evaluate,
@@ -25,8 +27,9 @@ from common.trajkl import StopReport, kl_early_stopping, scaling_delta, traj_kl
 
 __all__ = [
     "PAPER_TASKS", "RunningMeanStd", "dmc_tasks", "episode_limit", "make_env", "make_vec_env", "parse_env_id",
-    "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_kl", "gaussian_logprob", "numpy_actor",
-    "RunLogger", "check_common_args", "check_finite", "grad_step", "require", "save_and_evaluate",
+    "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_kl", "gaussian_logprob",
+    "normalize_advantages", "numpy_actor",
+    "RunLogger", "check_common_args", "clip_stats", "check_finite", "grad_step", "require", "save_and_evaluate",
     "seed_everything", "warmup_lr",
     "StopReport", "kl_early_stopping", "scaling_delta", "traj_kl",
 ]  # fmt: skip

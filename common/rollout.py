@@ -151,6 +151,19 @@ def flatten(episodes, **per_step):
     return flat
 
 
+def normalize_advantages(advantages, traj, num_traj, mode):
+    """(M,) advantages -> zero mean and unit std within each trajectory (mode "trajectory", the authors' code)
+    or across the whole batch (mode "batch", the paper's text). traj (M,): each sample's trajectory index.
+    A one-step trajectory has no spread: its advantage becomes 0."""
+    if mode == "batch":
+        return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    count = torch.bincount(traj, minlength=num_traj).to(advantages.dtype)  # (N,)
+    mean = torch.zeros(num_traj, dtype=advantages.dtype).index_add_(0, traj, advantages) / count.clamp(min=1)
+    centred = advantages - mean[traj]
+    var = torch.zeros(num_traj, dtype=advantages.dtype).index_add_(0, traj, centred**2) / (count - 1).clamp(min=1)
+    return centred / (var.sqrt()[traj] + 1e-8)  # unbiased std, as torch.std
+
+
 @torch.no_grad()
 def evaluate(env_id, policy, obs_rms, episodes, seed):
     """Returns of `episodes` episodes with the deterministic mean action and frozen statistics."""

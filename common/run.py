@@ -38,6 +38,10 @@ def check_common_args(args):
     require(0 <= args.gae_lambda <= 1, f"--gae-lambda must be in [0, 1], got {args.gae_lambda}")
     require(0 < args.clip_coef < 1, f"--clip-coef must be in (0, 1), got {args.clip_coef}")
     require(args.max_grad_norm >= 0, f"--max-grad-norm must be >= 0 (0: off), got {args.max_grad_norm}")
+    require(
+        args.value_max_grad_norm >= 0, f"--value-max-grad-norm must be >= 0 (0: off), got {args.value_max_grad_norm}"
+    )
+    require(args.adam_eps > 0, f"--adam-eps must be > 0, got {args.adam_eps}")
     require(args.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {args.eval_episodes}")
     require(args.threads >= 1, f"--threads must be >= 1, got {args.threads}")
     for name in ("policy_hidden_sizes", "value_hidden_sizes"):
@@ -63,13 +67,23 @@ def warmup_lr(base_lr, iteration, warmup_iterations):
 
 
 def grad_step(optimizer, loss, max_grad_norm):
-    """One optimiser step on `loss`, with the gradient norm clipped when max_grad_norm > 0."""
+    """One optimiser step on `loss`, with the gradient norm clipped when max_grad_norm > 0.
+    Returns the gradient's norm before clipping (a float), so that callers can log how often the clip binds."""
     optimizer.zero_grad()
     loss.backward()
-    if max_grad_norm > 0:
-        params = [p for group in optimizer.param_groups for p in group["params"]]
-        torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm if max_grad_norm > 0 else float("inf"))
     optimizer.step()
+    return norm.item()
+
+
+def clip_stats(grad_norms, max_grad_norm):
+    """Log columns from the policy steps' pre-clipping gradient norms: their median, and the fraction of
+    steps whose gradient the clip shortened (0 when clipping is off or no step was taken)."""
+    if not grad_norms:
+        return {"grad_norm": float("nan"), "grad_clip_frac": 0.0}
+    clipped = [n > max_grad_norm for n in grad_norms] if max_grad_norm > 0 else [False]
+    return {"grad_norm": float(np.median(grad_norms)), "grad_clip_frac": float(np.mean(clipped))}
 
 
 def check_finite(name, value):

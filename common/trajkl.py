@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
+from common.run import grad_step
+
 
 def traj_kl(logratio, traj, num_traj):
     """Estimates of D_KL(P_old || P_theta) between trajectory distributions, from samples of P_old.
@@ -33,20 +35,22 @@ class StopReport:
     kl: float  # the estimate at the kept parameters
     loss: float  # the policy loss at the kept parameters
     cap_hit: bool  # the loop stopped at max_steps with the estimate still within delta
+    grad_norms: list  # each step's policy-gradient norm before clipping
 
 
-def kl_early_stopping(evaluate, optimizer, delta, max_steps, rollback=False):
+def kl_early_stopping(evaluate, optimizer, delta, max_steps, rollback=False, max_grad_norm=0.0):
     """Algorithm 1, lines 6-13: full-batch steps while the trajectory-KL estimate stays within delta.
 
     evaluate() -> (kl, loss): the estimate for the current parameters (float) and the policy loss at
     them (a tensor with its graph), from the same forward pass. At each pass: if kl > delta, stop and
     keep these parameters, which just crossed delta (line 14); else take one step on the loss. At most
-    `max_steps` steps. With `rollback`, the last parameters within delta are restored instead (the
-    optimizer's moments keep the rejected step). A NaN estimate or a non-finite loss raises
-    FloatingPointError; an infinite estimate is a stop.
+    `max_steps` steps, each with its gradient norm clipped to max_grad_norm (0: not clipped, as the authors'
+    code). With `rollback`, the last parameters within delta are restored instead (the optimizer's moments
+    keep the rejected step). A NaN estimate or a non-finite loss raises FloatingPointError; an infinite
+    estimate is a stop.
     """
     params = [p for group in optimizer.param_groups for p in group["params"]]
-    steps, kept = 0, None
+    steps, kept, norms = 0, None, []
     while True:
         kl, loss = evaluate()
         if math.isnan(kl):
@@ -56,15 +60,13 @@ def kl_early_stopping(evaluate, optimizer, delta, max_steps, rollback=False):
                 with torch.no_grad():
                     for p, saved in zip(params, kept[0]):
                         p.copy_(saved)
-                return StopReport(steps - 1, kept[1], kept[2], False)
-            return StopReport(steps, kl, loss.item(), False)
+                return StopReport(steps - 1, kept[1], kept[2], False, norms)
+            return StopReport(steps, kl, loss.item(), False, norms)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"policy loss is {loss.item()} after {steps} policy steps")
         if steps == max_steps:
-            return StopReport(steps, kl, loss.item(), True)
+            return StopReport(steps, kl, loss.item(), True, norms)
         if rollback:
             kept = ([p.detach().clone() for p in params], kl, loss.item())
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+        norms.append(grad_step(optimizer, loss, max_grad_norm))
         steps += 1
