@@ -1,9 +1,12 @@
 """AlphaPPO (Xu et al. 2023): PPO's surrogate regularised by an alpha-divergence to the old policy, unclipped.
 
-Loss: L = (1 - beta) mean(-r A) + beta mean D_alpha(r) (`alphappo_loss`, line 122); alpha 2.5, beta 0.45, lr 1e-4,
-13 epochs, grad-norm 0.1 (Table 5). Choice: D_alpha(r) = (r^(1-alpha) - 1) / (alpha (alpha - 1)) + (r - 1) / alpha;
-the added term has mean 0 and expected gradient 0 under pi_old, but makes D_alpha continuous in alpha sample by
-sample: r - 1 - log r at alpha = 1, r log r - r + 1 at alpha = 0. log r is clamped so that r, r^(1-alpha) <= e^20.
+Loss: L = sum[(1 - beta)(-r A) + beta D_alpha(r)] / N (`alphappo_loss`, line 142); alpha 2.5, beta 0.45, lr 1e-4,
+13 epochs, grad-norm 0.1 (Table 5). D_alpha(r) = (r^(1-alpha) - 1) / (alpha (alpha - 1)) with the limits -log r
+(alpha = 1) and r log r (alpha = 0), r clamped to [1e-8, 1e8]: the authors' code, on which Table 5 was tuned
+(`--divergence authors`). `--divergence centred` adds (r - 1) / alpha: mean 0 and expected gradient 0 under
+pi_old, and continuous in alpha sample by sample (r - 1 - log r at 1, r log r - r + 1 at 0, where the authors'
+formula diverges per sample). But the minimised batch loss changes: it equals the authors' with every
+advantage shifted by -beta / (alpha (1 - beta)) (-0.33 at the defaults), which pulls r > 1 back.
 """
 
 import time

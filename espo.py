@@ -1,8 +1,9 @@
 """ESPO, Early Stopping Policy Optimization (Sun et al. 2022, "You May Not Need Ratio Clipping in PPO").
 
-Loss: the unclipped surrogate L = -mean r A (`espo_loss`, line 122). Before each of at most --update-epochs
+Loss: the unclipped surrogate L = -sum r A / N (`espo_loss`, line 140). Before each of at most --update-epochs
 full-batch steps, the ratio deviation mean |r - 1| over the batch is measured; once it exceeds --delta, the epochs
-stop and keep the parameters that crossed it (line 175). Table 5: delta 0.25, lr 2e-4, 8 epochs, grad-norm 1.9.
+stop (line 195): after that step, as the authors' code (`--stop-check after-step`), or before it, keeping the
+parameters that crossed delta (`--stop-check before-step`). Table 5: delta 0.25, lr 2e-4, 8 epochs, grad-norm 1.9.
 
 Differs from ppo_baseline.py in: that loss and stopping rule (--target-kl stays, off by default). Choice: the
 deviation is measured on the whole batch before each full-batch step (no minibatches, as in the paper's Algorithm 1).

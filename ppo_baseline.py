@@ -7,8 +7,13 @@ each with one value step. Optional --target-kl: stop the epochs once the mean ex
 KL(pi_old || pi_theta) exceeds it (the paper's "PPO with early stopping", Figure 1, delta 0.05).
 
 This is the reference every other script is a diff of: `diff ppo_baseline.py X.py` shows X's Args fields
-and update block. The authors' code estimates the per-state KL from log-probabilities; we use the exact
-Gaussian KL (the rollout stores the old mean and std).
+and update block. The skeleton's defaults are the authors' code that produced the paper's tables (rbouftini/
+adappo 527d3cc): policy losses summed over each trajectory's steps and averaged over the N trajectories
+(--loss-scale), so that the policy's --max-grad-norm binds as it did when Table 5 was tuned; the value's
+gradient clipped at 1.0 (--value-max-grad-norm); a 256-256 policy, constant learning rates, advantages
+normalised per trajectory (--adv-norm), Adam's epsilon 1e-8. The paper's text: --policy-hidden-sizes 64 64
+--lr-warmup-iterations 40 --adv-norm batch. --target-kl uses the exact per-state Gaussian KL (the rollout
+stores the old mean and std), where the authors' code estimates it from log-probabilities.
 """
 
 import time

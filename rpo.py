@@ -1,15 +1,18 @@
 """RPO, Reflective Policy Optimization (Gan et al. 2024, ICML; not CleanRL's Robust Policy Optimization).
 
-Loss: L = -[mean_t L0_t + beta mean_(t,t+1) L1_t] (`rpo_loss`, line 129) with the PPO-clip term
-L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on consecutive steps (t, t+1) of one episode, the reflective
-term L1_t = min(r_t r_{t+1} A_{t+1}, clip(r_t, 1-eps, 1+eps) clip(r_{t+1}, 1-eps1, 1+eps1) A_{t+1}): the next
-step's advantage also moves the current action's probability. Gradients flow through both ratios; pairs never
-cross an episode end (the flat batch holds no padding). Table 5: beta 0.15, eps 0.2, eps1 0.1, lr 5e-4, 15 epochs,
-grad-norm 1.85. Differs from ppo_baseline.py in: the loss.
+Loss (`rpo_loss`, line 146): with the PPO-clip term L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on
+consecutive steps (t, t+1) of one episode, the reflective term L1_t = min(r_t r_{t+1} A_{t+1}, clip(r_t, 1-eps,
+1+eps) clip(r_{t+1}, 1-eps1, 1+eps1) A_{t+1}), L = -sum_j [mean_t L0_t + beta mean_(t,t+1) L1_t]: each trajectory
+j's means, summed over the trajectories, as the paper's authors' code (`--loss-scale sample`: -[mean L0 + beta
+mean L1] over all samples and all pairs). The next step's advantage also moves the current action's probability.
+Gradients flow through both ratios; pairs never cross an episode end (the flat batch holds no padding).
+Table 5: beta 0.15, eps 0.2, eps1 0.1, lr 5e-4, 15 epochs, grad-norm 1.85. Differs from ppo_baseline.py in: the
+loss. On this scale the policy gradient is about T / N times smaller than the other baselines' (each
+trajectory's mean, summed, where the others take each trajectory's sum, averaged): Table 5's 1.85 was tuned on it.
 
-The authors' code (Edgargan/RPO, rpo_mojoco/rpo/algs/rpo.py) averages L1 over all samples with the pairs at an
-episode end zeroed (we average over the pairs: a factor (M - N) / M), and through a typo only centres, without
-rescaling, the next step's advantage (we use the same normalised advantages in both terms).
+RPO's own authors' code (Edgargan/RPO, rpo_mojoco/rpo/algs/rpo.py) averages L1 over all samples with the pairs at
+an episode end zeroed, and through a typo only centres, without rescaling, the next step's advantage (we use
+the same normalised advantages in both terms).
 """
 
 import time

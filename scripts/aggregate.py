@@ -20,6 +20,8 @@ Writes to --out (default RUNS_DIR/analysis):
                             bootstrap confidence intervals (rliable); Table 1 / Table 3 columns: return
                             (mean over tasks of the per-task mean) +- (mean over tasks of the per-task
                             std), and the mean policy steps K per iteration (mean over runs)
+  paper.md                  for each (task, algorithm) of the paper's Table 2 excerpt that the runs cover: ours
+                            (mean +- std, runs), the paper's value, and the difference in paper stds
   runs.csv                  every run folder found: group, env, seed, status, final score, mean K
   excluded.md               the runs left out and why
   learning_curves.png       per task: mean return_mean over seeds against env steps, 95% bootstrap band
@@ -57,6 +59,19 @@ PAPER_TASKS = (
 )  # fmt: skip
 # Column order of the tables: the paper's method first, then the baselines in the paper's Table 2 order
 ALGO_ORDER = ("ppo_trajkl", "ppo_baseline", "alphappo", "espo", "rpo", "spo", "spu", "trpo", "tr_ppo_rb")
+# The paper's Table 2 (mean, std over 10 seeds) for the five tasks of its text's excerpt; PPO is ppo_trajkl
+PAPER_TABLE2 = {
+    "cartpole-balance": {"ppo_trajkl": (748, 58), "alphappo": (597, 70), "espo": (625, 119), "rpo": (646, 99),
+                         "spo": (697, 138), "spu": (700, 75), "trpo": (655, 141), "tr_ppo_rb": (732, 161)},
+    "cheetah-run": {"ppo_trajkl": (596, 35), "alphappo": (567, 13), "espo": (339, 61), "rpo": (605, 15),
+                    "spo": (685, 26), "spu": (586, 8), "trpo": (513, 26), "tr_ppo_rb": (526, 10)},
+    "reacher-easy": {"ppo_trajkl": (953, 6), "alphappo": (961, 5), "espo": (693, 263), "rpo": (957, 9),
+                     "spo": (949, 6), "spu": (966, 5), "trpo": (923, 53), "tr_ppo_rb": (946, 7)},
+    "walker-stand": {"ppo_trajkl": (964, 3), "alphappo": (977, 2), "espo": (805, 131), "rpo": (968, 2),
+                     "spo": (963, 3), "spu": (968, 5), "trpo": (974, 1), "tr_ppo_rb": (970, 2)},
+    "walker-walk": {"ppo_trajkl": (902, 61), "alphappo": (821, 85), "espo": (506, 142), "rpo": (915, 17),
+                    "spo": (938, 8), "spu": (923, 14), "trpo": (835, 93), "tr_ppo_rb": (788, 102)},
+}  # fmt: skip
 DMC_MAX_RETURN = 1000.0  # DMC rewards are in [0, 1] per step over 1000 steps
 # Arguments that do not change what a run computes (ignored when telling why two runs are duplicates)
 RUN_LOCAL_ARGS = {"env_id", "seed", "output_dir", "run_name", "quiet", "track", "wandb_project", "save_model",
@@ -375,6 +390,35 @@ def write_table_csv(path, table, envs, groups):
             w.writerow(row)
 
 
+def paper_markdown(table, envs, groups, runs):
+    """Ours beside the paper's Table 2 for the cells its excerpt has; None when no group matches one."""
+    lines = [
+        "Final score, ours (mean ± std over the completed runs) beside the paper's Table 2 (mean ± std over 10 "
+        "seeds); diff = (ours - paper) / paper std. Mean K: policy steps per iteration, mean over iterations "
+        "and runs (± std over runs); wall time: mean per run.",
+        "",
+        "| Environment | group | ours | runs | paper | diff | mean K | wall time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    found = False
+    for env in envs:
+        for g in groups:
+            algo = g.split(" ")[0]
+            if (env, g) not in table or algo not in PAPER_TABLE2.get(env, {}):
+                continue
+            found = True
+            mean, std, n, _ = table[(env, g)]
+            p_mean, p_std = PAPER_TABLE2[env][algo]
+            cell = [r for r in runs if r.env == env and r.group == g]
+            ks = [mean_policy_steps(r) for r in cell]
+            wall = np.mean([r.result.get("wall_time_s") or float("nan") for r in cell]) / 60
+            lines.append(
+                f"| {env} | {g} | {mean:.0f} ± {std:.0f} | {n} | {p_mean} ± {p_std} | {(mean - p_mean) / p_std:+.1f} "
+                f"| {np.mean(ks):.1f} ± {np.std(ks):.1f} | {wall:.0f} min |"
+            )
+    return "\n".join(lines) + "\n" if found else None
+
+
 def mean_policy_steps(run):
     """Mean K per iteration of one run (policy_steps column of metrics.csv), or None."""
     k = (run.metrics or {}).get("policy_steps")
@@ -653,6 +697,11 @@ def main(argv=None):
     agg_md = aggregate_markdown(rows, args.reps)
     write_csv(os.path.join(out, "aggregate.csv"), rows, AGGREGATE_COLUMNS)
 
+    paper_md = paper_markdown(table, envs, groups, runs)
+    if paper_md:
+        with open(os.path.join(out, "paper.md"), "w") as f:
+            f.write(paper_md)
+
     run_rows = [{"path": os.path.relpath(r.path, args.runs_dir), "group": r.group, "algo": r.algo, "env": r.env,
                  "seed": r.seed, "status": r.status, "final_score": r.final_score,
                  "mean_policy_steps": mean_policy_steps(r) if r.ok else None}
@@ -662,6 +711,7 @@ def main(argv=None):
         f.write(excluded_markdown(excluded, args.runs_dir))
 
     written = ["table.md", "table.csv", "aggregate.md", "aggregate.csv", "runs.csv", "excluded.md"]
+    written += ["paper.md"] if paper_md else []
     if not args.no_plots:
         title = "Learning curves (mean over seeds, 95% CI)"
         plot_per_task(os.path.join(out, "learning_curves.png"), runs, groups, envs, "return_mean",

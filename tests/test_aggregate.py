@@ -82,6 +82,16 @@ def test_table_means_stds_bold_and_seed_counts(table2):
     assert "over 4 seeds" in md
 
 
+def test_paper_comparison(table2):
+    """paper.md puts ours beside the paper's Table 2 excerpt: ppo_trajkl on cartpole-balance is 462.5 +- 344.5
+    over 4 runs against 748 +- 58, so (462.5 - 748) / 58 = -4.9 paper stds; its mean K is the mean of
+    [100, 40, 20, 12, 12, 13, 11, 12, 12, 12] (24.4) in every run."""
+    _, out, _ = table2
+    md = (out / "paper.md").read_text()
+    assert "| cartpole-balance | ppo_trajkl | 462 ± 345 | 4 | 748 ± 58 | -4.9 | 24.4 ± 0.0 | 0 min |" in md
+    assert "| cheetah-run | spo | 30 ± 22 | 3 | 685 ± 26 | -25.2 | 11.0 ± 0.0 | 0 min |" in md
+
+
 def test_iqm_and_mean_equal_hand_computation(table2):
     _, out, _ = table2
     rows = {r["group"]: r for r in read_csv(out / "aggregate.csv")}

@@ -24,7 +24,7 @@ def test_loss_and_gradient_by_hand():
     min(0.805 * -0.5, 0.8 * 1.1 * -0.5) = -0.44 (clipped); mean 0.28 / 3. The pair (2, 3) crosses the end.
     """
     ratio = torch.tensor(RATIO, dtype=torch.float64, requires_grad=True)
-    loss = rpo.rpo_loss(ratio, torch.tensor(ADV, dtype=torch.float64), TRAJ, 0.2, 0.1, 0.15)
+    loss = rpo.rpo_loss(ratio, torch.tensor(ADV, dtype=torch.float64), TRAJ, 2, 0.2, 0.1, 0.15, "sample")
     assert loss.item() == pytest.approx(-(0.435 + 0.15 * 0.28 / 3), abs=1e-12)  # -0.449
     loss.backward()
     # d/dr of -(mean L0 + beta/3 sum L1): r0: pair (0,1) gives r1 A1 = -0.9; r1: A1 / 5 and pairs r0 A1 + r2 A2;
@@ -37,16 +37,16 @@ def test_no_pair_crosses_an_episode_end():
     """Changing only the samples on either side of the end changes nothing that couples them: the loss is the
     sum of the two episodes' losses, each computed alone (weighted by their share of samples and pairs)."""
     ratio, adv = torch.tensor(RATIO), torch.tensor(ADV)
-    whole = rpo.rpo_loss(ratio, adv, TRAJ, 0.2, 0.1, 0.15)
-    first = rpo.rpo_loss(ratio[:3], adv[:3], TRAJ[:3], 0.2, 0.1, 0.0) * 3 / 5
-    second = rpo.rpo_loss(ratio[3:], adv[3:], TRAJ[3:], 0.2, 0.1, 0.0) * 2 / 5
+    whole = rpo.rpo_loss(ratio, adv, TRAJ, 2, 0.2, 0.1, 0.15, "sample")
+    first = rpo.rpo_loss(ratio[:3], adv[:3], TRAJ[:3], 1, 0.2, 0.1, 0.0, "sample") * 3 / 5
+    second = rpo.rpo_loss(ratio[3:], adv[3:], TRAJ[3:], 2, 0.2, 0.1, 0.0, "sample") * 2 / 5
     pairs = [(0, 1), (1, 2), (3, 4)]
     l1 = [min(RATIO[i] * RATIO[j] * ADV[j], clip(RATIO[i], 0.2) * clip(RATIO[j], 0.1) * ADV[j]) for i, j in pairs]
     assert whole.item() == pytest.approx((first + second).item() - 0.15 * sum(l1) / 3, abs=1e-6)
     # the same batch read as ONE episode has the crossing pair (2, 3): a different loss
-    assert rpo.rpo_loss(ratio, adv, torch.zeros(5, dtype=torch.long), 0.2, 0.1, 0.15).item() != pytest.approx(
-        whole.item(), abs=1e-4
-    )
+    assert rpo.rpo_loss(
+        ratio, adv, torch.zeros(5, dtype=torch.long), 1, 0.2, 0.1, 0.15, "sample"
+    ).item() != pytest.approx(whole.item(), abs=1e-4)
 
 
 def clip(r, eps):
@@ -71,7 +71,7 @@ def test_pairs_from_a_padded_rollout():
     )  # fmt: skip
     b = common.flatten(episodes, advantages=adv, logratio=logratio)
     eps, eps1, beta = 0.2, 0.1, 0.5
-    loss = rpo.rpo_loss(b["logratio"].exp(), b["advantages"], b["traj"], eps, eps1, beta).item()
+    loss = rpo.rpo_loss(b["logratio"].exp(), b["advantages"], b["traj"], n, eps, eps1, beta, "sample").item()
 
     l0, l1 = [], []
     for j in range(n):
@@ -82,6 +82,24 @@ def test_pairs_from_a_padded_rollout():
     assert len(l0) == 9 and len(l1) == 6  # 9 valid samples, (3-1) + (5-1) + (1-1) pairs
     assert loss == pytest.approx(-(sum(l0) / len(l0) + beta * sum(l1) / len(l1)), rel=1e-5)
 
+    # the authors' scale: each trajectory's mean L0 plus beta times the mean L1 over its pairs, summed over the
+    # trajectories; the 1-step trajectory has no pair and contributes its L0 alone
+    loss = rpo.rpo_loss(b["logratio"].exp(), b["advantages"], b["traj"], n, eps, eps1, beta, "trajectory").item()
+    expected, k0, k1 = 0.0, 0, 0
+    for j in range(n):
+        t = int(lengths[j])
+        expected += sum(l0[k0 : k0 + t]) / t + (beta * sum(l1[k1 : k1 + t - 1]) / (t - 1) if t > 1 else 0.0)
+        k0, k1 = k0 + t, k1 + t - 1
+    assert loss == pytest.approx(-expected, rel=1e-5)
+
+
+def test_authors_scale_by_hand():
+    """The example of test_loss_and_gradient_by_hand on the authors' scale: episode 0 has mean L0 (1.2 - 0.9 +
+    2.1) / 3 = 0.8 and mean L1 (-1.17 + 1.89) / 2 = 0.36; episode 1 has mean L0 (0.35 - 0.575) / 2 = -0.1125 and
+    L1 -0.44: loss = -(0.8 + 0.15 * 0.36 - 0.1125 + 0.15 * -0.44) = -0.6755."""
+    ratio, adv = torch.tensor(RATIO, dtype=torch.float64), torch.tensor(ADV, dtype=torch.float64)
+    assert rpo.rpo_loss(ratio, adv, TRAJ, 2, 0.2, 0.1, 0.15, "trajectory").item() == pytest.approx(-0.6755, abs=1e-12)
+
 
 def test_beta_0_is_ppo_clip_and_gradients_flow_through_both_ratios():
     params, logprob, adv = policy_batch(m=6)
@@ -90,10 +108,15 @@ def test_beta_0_is_ppo_clip_and_gradients_flow_through_both_ratios():
     ratio = (logprob() - logp_old).exp()
     clipped = torch.clamp(ratio, 0.8, 1.2)
     ppo = -torch.min(ratio * adv, clipped * adv).mean()
-    assert rpo.rpo_loss(ratio, adv, traj, 0.2, 0.1, 0.0).item() == pytest.approx(ppo.item(), abs=1e-7)
+    assert rpo.rpo_loss(ratio, adv, traj, 2, 0.2, 0.1, 0.0, "sample").item() == pytest.approx(ppo.item(), abs=1e-7)
     # with beta > 0 and all ratios inside the clip ranges, L1 is the product term: its gradient involves both ratios
     r = ratio.detach().clone().requires_grad_()
-    (-(rpo.rpo_loss(r, adv, traj, 0.2, 0.5, 1.0) - rpo.rpo_loss(r, adv, traj, 0.2, 0.5, 0.0))).backward()
+    (
+        -(
+            rpo.rpo_loss(r, adv, traj, 2, 0.2, 0.5, 1.0, "sample")
+            - rpo.rpo_loss(r, adv, traj, 2, 0.2, 0.5, 0.0, "sample")
+        )
+    ).backward()
     pairs = [(0, 1), (1, 2), (3, 4), (4, 5)]
     expected = torch.zeros(6)
     for i, j in pairs:

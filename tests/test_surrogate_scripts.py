@@ -13,7 +13,7 @@ from conftest import DOCUMENTED_COLUMNS, ROOT, TINY, read_json, read_metrics, ru
 
 SCRIPTS = ["espo.py", "spo.py", "rpo.py", "alphappo.py"]
 sys.path.insert(0, str(ROOT))
-MAX_DIFF = {"espo.py": 40, "spo.py": 40, "alphappo.py": 40, "rpo.py": 60}  # issue 3
+MAX_DIFF = {"espo.py": 50, "spo.py": 40, "alphappo.py": 65, "rpo.py": 65}  # with the authors' formulations as flags
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

@@ -169,7 +169,9 @@ def test_trpo_step_stays_in_the_trust_region_and_improves_the_surrogate(max_kl):
     b, advantages = synthetic_batch(agent)
     before = trpo.flat(agent.policy_parameters()).detach().clone()
     surrogate_before, _ = surrogate_and_kl(agent, b, advantages)
-    loss, stats = trpo.trpo_step(agent.policy, agent.policy_parameters(), b, advantages, max_kl, 0.1, 8, 0.4, 14)
+    loss, stats = trpo.trpo_step(
+        agent.policy, agent.policy_parameters(), b, advantages, len(advantages), "exact", max_kl, 0.1, 8, 0.4, 14
+    )
     surrogate_after, kl_after = surrogate_and_kl(agent, b, advantages)
     assert stats["step_accepted"] == 1, stats  # this batch has a clear improving direction
     assert kl_after <= max_kl and surrogate_after > surrogate_before
@@ -189,16 +191,42 @@ def test_trpo_step_that_cannot_improve_keeps_the_old_parameters_and_says_so():
     far = {**b, "stds": b["stds"] * 3}  # an old policy (that sampled the actions) beyond any small trust region
     far["logprobs"] = common.gaussian_logprob(far["means"], far["stds"], far["actions"])
     # A = 0: nothing to improve; a KL above max_kl at every fraction tried
-    for batch, adv, max_kl in [(b, torch.zeros_like(advantages), 0.03), (far, advantages, 0.03)]:
-        loss, stats = trpo.trpo_step(agent.policy, agent.policy_parameters(), batch, adv, max_kl, 0.1, 8, 0.4, 14)
+    cases = [(b, torch.zeros_like(advantages), 0.03, "exact"), (b, torch.zeros_like(advantages), 0.03, "sample")]
+    for batch, adv, max_kl, kl_estimate in [*cases, (far, advantages, 0.03, "exact")]:
+        loss, stats = trpo.trpo_step(
+            agent.policy, agent.policy_parameters(), batch, adv, len(adv), kl_estimate, max_kl, 0.1, 8, 0.4, 14
+        )
         assert stats["step_accepted"] == 0 and stats["step_frac"] == 0.0 and stats["linesearch_iters"] == 14
         assert all(torch.equal(p, q) for p, q in zip(agent.policy_parameters(), before))
         assert loss == pytest.approx(-surrogate_and_kl(agent, batch, adv)[0])
 
 
-def test_trpo_surrogate_is_minus_mean_ratio_times_advantage():
+def test_trpo_surrogate_is_minus_sum_ratio_times_advantage_over_loss_denom():
     ratio, adv = torch.tensor([0.5, 1.0, 2.0]), torch.tensor([1.0, -2.0, 3.0])
-    assert trpo.surrogate_loss(ratio, adv).item() == pytest.approx(-(0.5 - 2.0 + 6.0) / 3)
+    assert trpo.surrogate_loss(ratio, adv, 3).item() == pytest.approx(-(0.5 - 2.0 + 6.0) / 3)
+    assert trpo.surrogate_loss(ratio, adv, 2).item() == pytest.approx(-(0.5 - 2.0 + 6.0) / 2)
+
+
+@pytest.mark.parametrize("max_kl", [0.01, 0.03])
+def test_trpo_step_with_the_authors_sample_kl(max_kl):
+    """--kl-estimate sample: the accepted step keeps mean(log pi_old - log pi_theta) over the samples, computed
+    here with torch.distributions, within max_kl, and improves the surrogate; the loss scale does not change it."""
+    steps = []
+    for loss_denom in (1, 64):
+        agent = small_policy()
+        b, advantages = synthetic_batch(agent)
+        surrogate_before, _ = surrogate_and_kl(agent, b, advantages)
+        loss, stats = trpo.trpo_step(
+            agent.policy, agent.policy_parameters(), b, advantages, loss_denom, "sample", max_kl, 0.1, 8, 0.4, 14
+        )
+        with torch.no_grad():
+            mean, std = agent.policy(b["obs"])
+            new_logp = Independent(Normal(mean, std), 1).log_prob(b["actions"])
+            k1 = (b["logprobs"] - new_logp).mean().item()
+        assert stats["step_accepted"] == 1 and k1 <= max_kl and stats["kl_step"] == pytest.approx(k1, abs=1e-6)
+        assert surrogate_and_kl(agent, b, advantages)[0] > surrogate_before
+        steps.append(trpo.flat(agent.policy_parameters()).detach())
+    torch.testing.assert_close(steps[0], steps[1], rtol=1e-4, atol=1e-6)
 
 
 # TR-PPO-RB
@@ -220,7 +248,7 @@ def test_tr_ppo_rb_rolls_back_exactly_where_kl_reaches_delta_and_r_moved_in_the_
     new_mean, ratio, advantages, kl = hand_picked_states()
     torch.testing.assert_close(kl, torch.tensor([0.18] * 4 + [0.02] * 4))  # mu^2 / 2
     assert (ratio[[0, 2, 4, 6]] > 1).all() and (ratio[[1, 3, 5, 7]] < 1).all()
-    loss, rollback = tr_ppo_rb.tr_ppo_rb_loss(ratio, advantages, kl, delta=0.1, alpha=0.2)
+    loss, rollback = tr_ppo_rb.tr_ppo_rb_loss(ratio, advantages, kl, delta=0.1, alpha=0.2, loss_denom=8)
     # rolled back: KL >= delta and (A > 0, r > 1) or (A < 0, r < 1); a positive advantage is constrained too
     assert rollback.tolist() == [True, False, False, True, False, False, False, False]
     r = ratio.detach()
@@ -238,15 +266,18 @@ def test_tr_ppo_rb_rolls_back_exactly_where_kl_reaches_delta_and_r_moved_in_the_
 
 def test_tr_ppo_rb_boundaries():
     adv = torch.tensor([1.0, -1.0])
-    # KL exactly delta counts as outside the trust region; r A = A (r = 1) is not an improvement
-    _, rollback = tr_ppo_rb.tr_ppo_rb_loss(torch.tensor([1.3, 0.7]), adv, torch.tensor([0.1, 0.1]), 0.1, 0.2)
+    # KL exactly delta counts as outside the trust region; r A = A (r = 1) counts as improving (the authors' >=),
+    # where both branches have the same value
+    _, rollback = tr_ppo_rb.tr_ppo_rb_loss(torch.tensor([1.3, 0.7]), adv, torch.tensor([0.1, 0.1]), 0.1, 0.2, 2)
     assert rollback.tolist() == [True, True]
-    _, rollback = tr_ppo_rb.tr_ppo_rb_loss(torch.tensor([1.0, 1.0]), adv, torch.tensor([0.5, 0.5]), 0.1, 0.2)
-    assert rollback.tolist() == [False, False]
+    loss, rollback = tr_ppo_rb.tr_ppo_rb_loss(torch.tensor([1.0, 1.0]), adv, torch.tensor([0.5, 0.5]), 0.1, 0.2, 2)
+    assert rollback.tolist() == [True, True] and loss.item() == pytest.approx(0.0)
+    _, rollback = tr_ppo_rb.tr_ppo_rb_loss(torch.tensor([1.3, 0.7]), adv, torch.tensor([0.099, 0.5]), 0.1, 0.2, 2)
+    assert rollback.tolist() == [False, True]
     # continuity where r A = A: the rollback branch just above r = 1 meets the plain one just below
     for a in (1.0, -1.0):
         above, below = 1 + 1e-4 * a, 1 - 1e-4 * a  # r A slightly above A, slightly below A
-        rb, plain = (tr_ppo_rb.tr_ppo_rb_loss(torch.tensor([r]), torch.tensor([a]), torch.tensor([0.5]), 0.1, 0.2)
+        rb, plain = (tr_ppo_rb.tr_ppo_rb_loss(torch.tensor([r]), torch.tensor([a]), torch.tensor([0.5]), 0.1, 0.2, 1)
                      for r in (above, below))  # fmt: skip
         assert rb[1].item() and not plain[1].item()
         assert rb[0].item() == pytest.approx(plain[0].item(), abs=1e-3)
@@ -271,7 +302,7 @@ def test_spu_mask_and_loss_at_hand_picked_states():
     assert mask.tolist() == [True, True, False, False, True]  # 0.0377, 0.0395, 0.0689, 0.1627, 0.0389
     logr = common.gaussian_logprob(mu, new_std, actions) - common.gaussian_logprob(old_mean, old_std, actions)
     ratio = logr.exp()
-    loss, stop = spu.spu_loss(ratio, advantages, kl, delta=0.1, kl_eps=eps, lam=lam)
+    loss, stop = spu.spu_loss(ratio, advantages, kl, delta=0.1, kl_eps=eps, lam=lam, loss_denom=5)
     r = ratio.detach()
     expected = ((closed - r * advantages / lam) * mask).mean()
     assert loss.item() == pytest.approx(expected.item()) and stop is False  # mean KL 0.0695 <= 0.1
@@ -287,11 +318,59 @@ def test_spu_stopping_rule_at_hand_picked_kls():
     kl = torch.tensor([0.0625, 0.125, 0.25, 0.0625])  # mean 0.125, exact in binary
 
     def stop(kl, delta):
-        return spu.spu_loss(ratio[: len(kl)], adv[: len(kl)], kl, delta=delta, kl_eps=0.04, lam=1.9)[1]
+        return spu.spu_loss(ratio[: len(kl)], adv[: len(kl)], kl, delta=delta, kl_eps=0.04, lam=1.9, loss_denom=1)[1]
 
     assert stop(kl, 0.125) is False  # stops once the mean is above delta, not at it
     assert stop(kl, 0.12) is True
     assert stop(kl * 0.5, 0.12) is False
     assert stop(torch.tensor([0.0, math.inf]), 0.1) is True  # an infinite KL is far outside: stop
-    loss, stop_nan = spu.spu_loss(ratio[:2], adv[:2], torch.tensor([0.0, math.nan]), 0.1, 0.04, 1.9)
+    loss, stop_nan = spu.spu_loss(ratio[:2], adv[:2], torch.tensor([0.0, math.nan]), 0.1, 0.04, 1.9, 1)
     assert stop_nan is False and math.isnan(loss.item())  # a NaN does not stop quietly: the loss check fails on it
+
+
+# The authors' per-sample estimates (the default --kl-estimate sample of tr_ppo_rb.py and spu.py)
+
+
+def test_tr_ppo_rb_sample_estimate_fires_exactly_where_the_authors_formula_says():
+    """The authors' rule (rbouftini/adappo 527d3cc, algo/trpporb.py): kl = log pi_old - log pi_theta = -log r,
+    rolled back where kl >= delta and r A >= A. Written out here for r on both sides of 1 and of e^-delta, for
+    both signs of A: it fires only for A < 0 with r <= e^-delta, never for a positive advantage."""
+    delta, alpha = 0.1, 0.2
+    r = torch.tensor([1.5, 1.05, 0.95, math.exp(-delta), 0.8, 0.5] * 2, dtype=torch.float64)
+    a = torch.tensor([1.0] * 6 + [-1.0] * 6, dtype=torch.float64)
+    kl = tr_ppo_rb.sample_kl(r.log(), None, None, None, "sample")
+    torch.testing.assert_close(kl, -r.log())
+    expected = [bool(-math.log(ri) >= delta and ri * ai >= ai) for ri, ai in zip(r.tolist(), a.tolist())]
+    assert expected == [False] * 6 + [False, False, False, True, True, True]
+    loss, rollback = tr_ppo_rb.tr_ppo_rb_loss(r, a, kl, delta, alpha, 2)
+    assert rollback.tolist() == expected
+    objective = [-alpha * ri * ai + (1 + alpha) * ai if e else ri * ai for ri, ai, e in zip(r, a, expected)]
+    assert loss.item() == pytest.approx(-sum(objective) / 2)
+
+
+def test_tr_ppo_rb_exact_estimate_fires_for_both_signs():
+    """--kl-estimate exact: the per-state KL(pi_old || pi_theta) of the hand-picked states, as before."""
+    new_mean, ratio, advantages, _ = hand_picked_states()
+    mean, std = new_mean.detach(), torch.ones(8, 1)
+    b = {"means": torch.zeros(8, 1), "stds": torch.ones(8, 1)}
+    kl = tr_ppo_rb.sample_kl(ratio.log(), b, mean, std, "exact")
+    _, rollback = tr_ppo_rb.tr_ppo_rb_loss(ratio.detach(), advantages, kl, 0.1, 0.2, 8)
+    assert rollback.tolist() == [True, False, False, True, False, False, False, False]
+
+
+def test_spu_sample_estimate_is_the_authors():
+    """The authors' SPU (algo/spu.py): kl = 0.5 (log r)^2 with its gradient, the mask kl <= eps (a sample exactly
+    at eps stays in), the stop on the batch mean > delta; loss sum / N."""
+    logr = torch.tensor([0.0, 0.2, -0.2, math.sqrt(0.08), 0.3, -0.5], dtype=torch.float64, requires_grad=True)
+    adv = torch.tensor([1.0, -1.0, 2.0, 0.5, 1.0, -2.0], dtype=torch.float64)
+    kl = spu.spu_kl(logr, None, None, None, "sample")
+    torch.testing.assert_close(kl.detach(), 0.5 * logr.detach() ** 2)  # 0, 0.02, 0.02, 0.04, 0.045, 0.125
+    eps, lam = 0.04, 1.9
+    loss, stop = spu.spu_loss(logr.exp(), adv, kl, delta=0.05, kl_eps=eps, lam=lam, loss_denom=2)
+    keep = torch.tensor([1.0, 1.0, 1.0, 1.0, 0.0, 0.0], dtype=torch.float64)
+    r = logr.detach().exp()
+    assert loss.item() == pytest.approx((((0.5 * logr.detach() ** 2 - r * adv / lam) * keep).sum() / 2).item())
+    assert stop is False  # mean kl 0.25 / 6 = 0.0417 <= 0.05
+    assert spu.spu_loss(logr.exp(), adv, kl, delta=0.04, kl_eps=eps, lam=lam, loss_denom=2)[1] is True
+    loss.backward()  # d/dl [(0.5 l^2 - e^l A / lambda) keep] / 2: the masked samples give no gradient
+    torch.testing.assert_close(logr.grad, (logr.detach() - r * adv / lam) * keep / 2)

@@ -24,7 +24,7 @@ def check_constraint_figures(script, rows):
             accepted, iters = int(r["step_accepted"]), int(r["linesearch_iters"])
             assert steps == accepted and value_steps == 15 and 1 <= iters <= 14
             if accepted:
-                assert float(r["kl_step"]) <= 0.03 and float(r["kl_state"]) == pytest.approx(float(r["kl_step"]))
+                assert float(r["kl_step"]) <= 0.03  # the authors' sample estimate, the default
                 assert float(r["step_frac"]) == pytest.approx(0.4 ** (iters - 1))
             else:
                 assert float(r["step_frac"]) == 0.0 and iters == 14
@@ -32,7 +32,7 @@ def check_constraint_figures(script, rows):
             assert steps == value_steps == 16 and 0 <= float(r["rollback_frac"]) <= 1
         else:
             assert 1 <= steps <= 15 and value_steps == steps and 0 <= float(r["masked_frac"]) <= 1
-            assert steps == 15 or float(r["kl_reverse"]) > 0.1  # stopped early only on the mean-KL rule
+            assert steps == 15 or float(r["kl_spu"]) > 0.1  # stopped early only on the mean-KL rule, kept params
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -62,7 +62,8 @@ def test_spu_stops_its_epochs_once_the_mean_kl_exceeds_delta(runs_dir):
     run_script("spu.py", *PENDULUM, "--output-dir", runs_dir, "--run-name", "r", "--lr-warmup-iterations", "0",
                "--delta", "1e-7")  # fmt: skip
     for r in read_metrics(runs_dir / "r"):
-        assert 1 <= int(r["policy_steps"]) < 15 and float(r["kl_reverse"]) > 1e-7, r
+        # the first pass is at r = 1 (kl 0): one step, and the next pass is beyond delta: K = 1 exactly
+        assert int(r["policy_steps"]) == 1 and float(r["kl_spu"]) > 1e-7, r
 
 
 BAD_ARGS = [
@@ -117,10 +118,12 @@ def test_nan_stops_the_run_with_a_readable_folder(script, runs_dir):
     assert len(read_metrics(runs_dir / "r")) == result["iterations"] == int(failed_at.group(1)) - 1
 
 
-# Measured (seed 1, N = 8, --lr-warmup-iterations 0, InvertedPendulum-v5): return_mean at iteration 1 was 8.75
-# for all three; the mean of the last 3 iterations was 493.3 (trpo, 14 iterations), 151.2 (tr_ppo_rb, 30) and
-# 114.9 (spu, 18).
-LEARNING = [("trpo.py", 14, 50), ("tr_ppo_rb.py", 30, 60), ("spu.py", 18, 90)]
+# Measured (seed 1, N = 8, InvertedPendulum-v5). At the earlier defaults (64-64 policy, batch advantages, exact
+# KLs, no value clip) return_mean at iteration 1 was 8.75 for all three, and the mean of the last 3 iterations was
+# 493.3 (trpo, 14 iterations), 151.2 (tr_ppo_rb, 30) and 114.9 (spu, 18). At the authors' defaults TRPO learns
+# this task more slowly (each of the 256-256 policy, per-trajectory advantages, the sample KL and the value clip
+# slowed it in a one-change-at-a-time check): 16 after 14 iterations; after 40, 59.3 (seed 1) and 1000 (seed 2).
+LEARNING = [("trpo.py", 40, 40), ("tr_ppo_rb.py", 30, 60), ("spu.py", 18, 90)]
 
 
 @pytest.mark.parametrize("script,iterations,threshold", LEARNING)
@@ -136,7 +139,7 @@ def test_learns_inverted_pendulum(script, iterations, threshold, runs_dir):
     check_constraint_figures(script, rows)
 
 
-DIFF_BUDGET = {"trpo.py": 140, "tr_ppo_rb.py": 60, "spu.py": 60}
+DIFF_BUDGET = {"trpo.py": 165, "tr_ppo_rb.py": 85, "spu.py": 80}  # with the --kl-estimate flags
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
