@@ -4,6 +4,7 @@ equal hand computations, incomplete runs are left out and reported, and the PNGs
 import contextlib
 import csv
 import io
+import os
 import shutil
 import subprocess
 import sys
@@ -200,3 +201,22 @@ def test_task_order_is_common_paper_tasks():
     import sweep_state
 
     assert list(aggregate.PAPER_TASKS) == sweep_state.paper_tasks()
+
+
+def test_collect_results_copies_the_small_files_and_regenerates_the_tables(tmp_path):
+    """scripts/collect_results.sh: config.json, result.json and metrics.csv of each run folder (a run in progress
+    as it stands), nothing else; then aggregate.py on the copies alone."""
+    runs = tmp_path / "sweep"
+    done = make_run(runs, "ppo_trajkl", "cheetah-run", 1, 500.0)
+    (done / "model.pt").write_bytes(b"x" * 1000)
+    (done / "events.out.tfevents.1").write_bytes(b"x")
+    (make_run(runs, "ppo_trajkl", "cheetah-run", 2, 300.0) / "result.json").unlink()  # still running
+    env = {**os.environ, "PYTHON": sys.executable}
+    proc = subprocess.run(["bash", str(ROOT / "scripts" / "collect_results.sh"), str(runs), str(tmp_path / "results")],
+                          capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    copied = tmp_path / "results" / "runs"
+    assert sorted(p.name for p in (copied / done.name).iterdir()) == ["config.json", "metrics.csv", "result.json"]
+    assert sorted(p.name for p in (copied / "cheetah-run__ppo_trajkl__2").iterdir()) == ["config.json", "metrics.csv"]
+    table = (tmp_path / "results" / "analysis" / "table.md").read_text()
+    assert "| cheetah-run | 500 ± 0 |" in table and "1 run(s) left out" in table
