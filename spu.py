@@ -12,6 +12,7 @@ Gaussians (the rollout stores the old mean and std). Both are >= 0 and 0 at r = 
 only the sampled action, so it also masks states whose KL is small but whose action's ratio moved.
 """
 
+import os
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -33,6 +34,9 @@ class Args:
     """N: trajectories per batch, each one complete episode of its own env"""
     num_iterations: int = 400
     """batches of N episodes to train on (400 x 16 x 1000 = 6.4M env steps on DMC, the paper's budget)"""
+    total_timesteps: int = 0
+    """a budget in env steps instead (0: off): stop after the first batch that reaches it, ignoring
+    --num-iterations (for Gymnasium tasks with early termination, whose batches vary in size)"""
     learning_rate: float = 3e-4
     """policy Adam learning rate"""
     value_learning_rate: float = 8e-4
@@ -65,11 +69,13 @@ class Args:
     adam_eps: float = 1e-8
     """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
-    """bootstrap V(s_T) at a truncation (default: finite horizon, value 0 after the last step, as the paper)"""
+    """bootstrap V(s_T) at a truncation (off: finite horizon, value 0 after the last step, as the paper)"""
     output_dir: str = "runs"
     """folder of run folders"""
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """experiment name, part of the default run name (as CleanRL: tells variants of a script apart)"""
     run_name: str | None = None
-    """run folder name (default: {env}__{script}__{seed}__{unix time})"""
+    """run folder name (None: {env}__{exp_name}__{seed}__{unix time})"""
     save_model: bool = False
     """save policy, value and observation statistics to model.pt at the end"""
     eval_episodes: int = 0
@@ -79,11 +85,13 @@ class Args:
     threads: int = 1
     """torch CPU threads (results are bit-identical only at the same count)"""
     quiet: bool = False
-    """no progress bar"""
+    """print no progress (a bar in a terminal, otherwise a line per iteration at most every 5 s)"""
     track: bool = False
-    """also log to Weights & Biases"""
+    """also log to Weights & Biases (pip install -e ".[wandb]")"""
     wandb_project: str = "ppo-trajkl"
     """Weights & Biases project, with --track"""
+    wandb_entity: str | None = None
+    """Weights & Biases team or user, with --track (None: your default entity)"""
 
     update_epochs: int = 15
     """K: full-batch policy steps per batch (each with one value step)"""

@@ -3,6 +3,7 @@ TensorBoard, result.json, checkpoint), kept readable when a run crashes or is in
 
 import csv
 import dataclasses
+import importlib.util
 import json
 import math
 import os
@@ -31,6 +32,7 @@ def check_common_args(args):
     """Checks of the skeleton's arguments, shared by every script. Builds no env."""
     require(args.num_envs >= 1, f"--num-envs must be >= 1, got {args.num_envs}")
     require(args.num_iterations >= 1, f"--num-iterations must be >= 1, got {args.num_iterations}")
+    require(args.total_timesteps >= 0, f"--total-timesteps must be >= 0 (0: off), got {args.total_timesteps}")
     require(args.learning_rate > 0, f"--learning-rate must be > 0, got {args.learning_rate}")
     require(args.value_learning_rate > 0, f"--value-learning-rate must be > 0, got {args.value_learning_rate}")
     require(args.lr_warmup_iterations >= 0, f"--lr-warmup-iterations must be >= 0, got {args.lr_warmup_iterations}")
@@ -47,6 +49,7 @@ def check_common_args(args):
     for name in ("policy_hidden_sizes", "value_hidden_sizes"):
         sizes = getattr(args, name)
         require(all(h >= 1 for h in sizes), f"--{name.replace('_', '-')} must be positive, got {sizes}")
+    require(not args.track or importlib.util.find_spec("wandb"), '--track needs wandb: pip install -e ".[wandb]"')
     try:
         parse_env_id(args.env_id)
     except ValueError as e:
@@ -118,10 +121,37 @@ def _git_commit(folder):
         return None
 
 
+# TensorBoard tags: CleanRL's for the figures it has (its dashboards and openrlbenchmark read these), and
+# `algo/<column>` for every other metrics.csv column, the same tag in every script so that curves overlay.
+TB_TAGS = {
+    "return_mean": "charts/episodic_return",
+    "episode_length": "charts/episodic_length",
+    "sps": "charts/SPS",
+    "learning_rate": "charts/learning_rate",
+    "policy_loss": "losses/policy_loss",
+    "value_loss": "losses/value_loss",
+    "explained_variance": "losses/explained_variance",
+    "clip_frac": "losses/clipfrac",
+    "kl_state": "losses/approx_kl",
+}
+PROGRESS_EVERY_S = 5.0  # without a terminal: at most one progress line per this many seconds
+
+
+def tb_tag(column):
+    return TB_TAGS.get(column, f"algo/{column}")
+
+
+def _hms(seconds):
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
 class RunLogger:
     """The run folder OUTPUT_DIR/RUN_NAME: config.json at once, one metrics.csv row (flushed) and
     TensorBoard scalars per iteration, result.json (atomic) at the end, also after a crash or Ctrl-C
-    (then `completed: false` and the error). Use as a context manager around the training loop."""
+    (then `completed: false` and the error). Use as a context manager around the training loop.
+    Progress: a tqdm bar in a terminal; otherwise (a file, nohup, SLURM, sweeps) the run folder, a line per
+    iteration at most every PROGRESS_EVERY_S seconds (always the first and the last), and the final score."""
 
     def __init__(self, args, script_file, extra_config=None):
         from torch.utils.tensorboard import SummaryWriter
@@ -129,7 +159,7 @@ class RunLogger:
 
         self.algo = os.path.splitext(os.path.basename(script_file))[0]
         self.env_name = parse_env_id(args.env_id)[1].replace("/", "_")
-        self.run_name = args.run_name or f"{self.env_name}__{self.algo}__{args.seed}__{int(time.time())}"
+        self.run_name = args.run_name or self.default_run_name(args)
         self.dir = os.path.join(args.output_dir, self.run_name)
         os.makedirs(self.dir, exist_ok=True)
         self.args, self.rows, self.iteration, self.env_steps = args, [], 0, 0
@@ -154,14 +184,34 @@ class RunLogger:
         if args.track:
             import wandb
 
-            self.wandb = wandb.init(project=args.wandb_project, name=self.run_name, config=config, dir=self.dir)
+            self.wandb = wandb.init(
+                project=args.wandb_project, entity=args.wandb_entity, name=self.run_name, config=config, dir=self.dir
+            )
+            self.wandb.define_metric("global_step")
+            self.wandb.define_metric("*", step_metric="global_step")  # x-axis: env steps, as TensorBoard
         signal.signal(signal.SIGTERM, _interrupt)
-        quiet = args.quiet or not sys.stdout.isatty()
-        self.bar = tqdm(total=args.num_iterations, disable=quiet, desc=self.run_name, dynamic_ncols=True)
+        tty = sys.stdout.isatty()
+        self.lines, self.last_line = not args.quiet and not tty, -math.inf  # progress lines, not a bar
+        self.by_steps = args.total_timesteps > 0  # which budget ends the run
+        self.total = args.total_timesteps if self.by_steps else args.num_iterations
+        self.bar = tqdm(total=self.total, disable=args.quiet or not tty, desc=self.run_name, dynamic_ncols=True)
+        self._print(f"run folder {os.path.abspath(self.dir)}: {self.algo} on {args.env_id}, seed {args.seed}, "
+                    f"{self.total} {'env steps' if self.by_steps else 'iterations'}")  # fmt: skip
+
+    def default_run_name(self, args):
+        """The run folder's name when --run-name is not given (kept here, in one place)."""
+        return f"{self.env_name}__{args.exp_name}__{args.seed}__{int(time.time())}"
+
+    def _print(self, line):
+        if self.lines:
+            print(line, flush=True)
 
     def iterations(self, num_iterations):
-        """1, 2, ..., num_iterations, remembered for error messages."""
-        for self.iteration in range(1, num_iterations + 1):
+        """1, 2, ..., num_iterations, remembered for error messages; with --total-timesteps, until the first
+        logged batch that reaches it instead."""
+        self.iteration = 0
+        while (self.env_steps < self.total) if self.by_steps else (self.iteration < num_iterations):
+            self.iteration += 1
             yield self.iteration
 
     def log(self, row):
@@ -173,13 +223,28 @@ class RunLogger:
         self._csv_file.flush()
         self.rows.append(row)
         self.env_steps = row["global_step"]
-        for key, value in row.items():
-            if key not in ("iteration", "global_step"):
-                self.tb.add_scalar(key, value, row["global_step"])
+        scalars = {tb_tag(k): v for k, v in row.items() if k not in ("iteration", "global_step")}
+        for tag, value in scalars.items():
+            self.tb.add_scalar(tag, value, row["global_step"])
         if self.wandb is not None:
-            self.wandb.log(row)
+            self.wandb.log({**scalars, "global_step": row["global_step"], "iteration": row["iteration"]})
         self.bar.set_postfix(ret=f"{row['return_mean']:.1f}", K=row["policy_steps"], refresh=False)
-        self.bar.update(1)
+        self.bar.update(row["global_step"] - self.bar.n if self.by_steps else 1)
+        self._progress_line(row)
+
+    def _progress_line(self, row):
+        now, elapsed = time.time(), time.time() - self.start
+        done = row["global_step"] if self.by_steps else row["iteration"]
+        last = done >= self.total
+        if not self.lines or not (row["iteration"] == 1 or last or now - self.last_line >= PROGRESS_EVERY_S):
+            return
+        self.last_line = now
+        total = f"{self.total} steps" if self.by_steps else f"{self.total}"
+        self._print(
+            f"iter {row['iteration']}/{total}  step {row['global_step']}  return {row['return_mean']:.1f}  "
+            f"K {row['policy_steps']}  KL {row['kl_traj']:.3g}  SPS {row['sps']:.0f}  "
+            f"elapsed {_hms(elapsed)}  ETA {_hms(elapsed * (self.total - done) / done)}"
+        )
 
     def save_checkpoint(self, state):
         """torch.save to model.pt atomically; returns the path."""
@@ -200,6 +265,7 @@ class RunLogger:
             "seed": self.args.seed,
             "final_score": float(np.mean([r["return_mean"] for r in tail])) if tail else None,
             "completed": completed,
+            "budget": f"--total-timesteps {self.total}" if self.by_steps else f"--num-iterations {self.total}",
             "iterations": len(self.rows),
             "env_steps": int(self.env_steps),
             "wall_time_s": time.time() - self.start,
@@ -207,6 +273,11 @@ class RunLogger:
             "error": error,
         }
         self.write_json("result.json", self.result)
+        if completed:
+            score = "none" if self.result["final_score"] is None else f"{self.result['final_score']:.2f}"
+            evaluation = "" if self.eval_return is None else f", evaluation {self.eval_return:.2f} (eval.json)"
+            self._print(f"done: final score {score} (mean return, last 15% of {len(self.rows)} iterations)"
+                        f"{evaluation}; {os.path.abspath(os.path.join(self.dir, 'result.json'))}")  # fmt: skip
 
     def close(self):
         self.bar.close()

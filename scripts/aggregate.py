@@ -74,8 +74,8 @@ PAPER_TABLE2 = {
 }  # fmt: skip
 DMC_MAX_RETURN = 1000.0  # DMC rewards are in [0, 1] per step over 1000 steps
 # Arguments that do not change what a run computes (ignored when telling why two runs are duplicates)
-RUN_LOCAL_ARGS = {"env_id", "seed", "output_dir", "run_name", "quiet", "track", "wandb_project", "save_model",
-                  "eval_episodes"}  # fmt: skip
+RUN_LOCAL_ARGS = {"env_id", "seed", "output_dir", "run_name", "quiet", "track", "wandb_project", "wandb_entity",
+                  "save_model", "eval_episodes"}  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------------------

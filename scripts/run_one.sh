@@ -11,7 +11,7 @@ usage() {
 usage: scripts/run_one.sh ALGO ENV SEED OUTPUT_DIR [EXTRA ARGS...]
 
 Runs  python ALGO.py --env-id ENV --seed SEED --output-dir OUTPUT_DIR --run-name ENV__ALGO__SEED
-      --threads 1 --quiet [EXTRA ARGS...]
+      --threads 1 [EXTRA ARGS...]
 with OMP_NUM_THREADS=1, stdout and stderr appended to OUTPUT_DIR/ENV__ALGO__SEED/run.log.
 
 - Skips the run (exit 0) when that folder's result.json says completed: true.
@@ -70,7 +70,7 @@ trap forward INT TERM HUP
 # A new attempt of an unfinished run: drop what would mix with it (old TensorBoard curves, old status).
 rm -f "$run_dir/exit_code" "$run_dir"/events.out.tfevents.*
 cmd=("$PY" "$script" --env-id "$env_id" --seed "$seed" --output-dir "$output_dir" --run-name "$name"
-    --threads 1 --quiet "$@")
+    --threads 1 "$@")
 printf '=== run_one %s on %s (pid %s):' "$(date '+%Y-%m-%dT%H:%M:%S')" "$(hostname)" "$$" >>"$log"
 printf ' %q' "${cmd[@]}" >>"$log"
 printf '\n' >>"$log"
