@@ -46,11 +46,13 @@ def bare_loop(envs, seed, gaussian=True):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env-id", default="cheetah-run")
-    parser.add_argument("--num-envs", type=int, default=16)
-    parser.add_argument("--iterations", type=int, default=5, help="ppo_trajkl iterations to time")
-    parser.add_argument("--bare-repeats", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--env-id", default="cheetah-run", help="task of both loops (default: cheetah-run)")
+    parser.add_argument("--num-envs", type=int, default=16, help="N, envs of both loops (default: 16)")
+    parser.add_argument("--iterations", type=int, default=5, help="ppo_trajkl iterations to time (default: 5)")
+    parser.add_argument(
+        "--bare-repeats", type=int, default=3, help="bare-loop batches before and after the run, each (default: 3)"
+    )
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of the ppo_trajkl run (default: 1)")
     opts, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
 
@@ -73,7 +75,8 @@ def main():
     update_s = statistics.median(float(r["update_s"]) for r in rows)
     policy_steps = statistics.median(int(r["policy_steps"]) for r in rows)
     print(f"{opts.env_id}, N={opts.num_envs}, {steps} env steps per batch, torch threads {opts.threads}")
-    print(f"ppo_trajkl args: {' '.join(extra) or '(paper defaults)'}; median K = {policy_steps}")
+    flags = f"--num-envs {opts.num_envs} {' '.join(extra)}".strip()  # the rest at ppo_trajkl's defaults
+    print(f"ppo_trajkl {flags} (other flags at their defaults); median K = {policy_steps}")
     print(f"(a) bare loop          {bare_s:7.3f} s  {steps / bare_s:9.0f} steps/s  (median of {len(bare)})")
     uniform_s = statistics.median(uniform)
     print(f"    (uniform actions)  {uniform_s:7.3f} s  {steps / uniform_s:9.0f} steps/s  (median of {len(uniform)})")

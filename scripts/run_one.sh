@@ -21,6 +21,8 @@ with OMP_NUM_THREADS=1, stdout and stderr appended to OUTPUT_DIR/ENV__ALGO__SEED
 - EXTRA ARGS go after the defaults, so they can override them (e.g. --threads 4).
 - Python: \$PYTHON if set, else \`python\` on PATH.
 
+  -h, --help   this text
+
 Prints one line when it starts (start NAME) and one when it ends: done / FAILED / skip / busy NAME ...
 Exit status: 0 completed or skipped, 1 the run failed, 2 bad arguments, 75 running elsewhere.
 EOF

@@ -244,7 +244,7 @@ def main(argv=None):
     p.add_argument("--out", help="output folder (default: RUNS_DIR/scaling_law)")
     p.add_argument("--eps", type=float, help="use only the runs with this clip_coef (default: every eps found)")
     p.add_argument("--algo", default="ppo_trajkl", help="algorithm of the runs to use (default ppo_trajkl)")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-plots", action="store_true", help="fits and tables only")
     args = p.parse_args(argv)
     if not os.path.isdir(args.runs_dir):
         p.error(f"RUNS_DIR {args.runs_dir!r} is not a folder")

@@ -16,6 +16,8 @@ its log path.
 
 $COMMON_FLAGS_HELP
   --jobs N            runs at a time (default: the number of cores, $(nproc))
+  --dry-run           print what would be run, run nothing
+$COMMON_TAIL_HELP
 
 Exit status: 0 when every run of the grid is completed, 1 when one is not (failed, or running in
 another sweep), 2 on bad arguments, 130 when interrupted (Ctrl-C or SIGTERM stops the runs in progress,

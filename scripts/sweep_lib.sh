@@ -11,9 +11,9 @@ COMMON_FLAGS_HELP='  --algos "A B ..."   algorithm scripts, without .py (require
   --envs "E F ..."    env ids (required), e.g. "cheetah-run walker-walk", or `paper` for the 13 tasks
   --seeds S           a count (10 = seeds 1..10, the scripts'"'"' default seed being 1), an inclusive
                       range (0-9) or a list ("1 2 3" or 1,2,3) (required)
-  --output-dir DIR    sweep folder; run folders are DIR/{env}__{algo}__{seed} (default: runs)
-  --dry-run           print what would be run, run nothing
-  -h, --help          this text
+  --output-dir DIR    sweep folder; run folders are DIR/{env}__{algo}__{seed} (default: runs)'
+# After each launcher's own flags: `--` takes everything after it, so it is listed last.
+COMMON_TAIL_HELP='  -h, --help          this text
   -- ARGS...          passed to every run (after the defaults, so they can override them)'
 
 die() { echo "$(basename "$0"): error: $*" >&2; exit 2; }

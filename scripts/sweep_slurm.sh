@@ -21,9 +21,10 @@ $COMMON_FLAGS_HELP
   --mem M             sbatch --mem per run, e.g. 4G (default: the cluster's default)
   --cpus-per-task C   sbatch --cpus-per-task (default: 1; a run uses one torch thread, see -- --threads)
   --max-concurrent K  at most K tasks of the array at a time (--array=...%K)
-  --job-name NAME     (default: sweep-\$(basename DIR))
-  --sbatch-args "..." more sbatch options, e.g. "--account=rl --qos=normal"
-  --dry-run           print the sbatch script(s), write and submit nothing
+  --job-name NAME     the SLURM job name (default: sweep-\$(basename DIR))
+  --sbatch-args "..."  more sbatch options, e.g. "--account=rl --qos=normal"
+  --dry-run           print the sbatch script(s); write and submit nothing
+$COMMON_TAIL_HELP
 
 Arrays larger than the cluster's MaxArraySize (scontrol show config; 1001 by default) are split into
 several arrays (then --max-concurrent holds for each array).

@@ -457,6 +457,16 @@ def positive_int(text):
     return value
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends "(default: ...)" only where it means something: not to a required flag, nor to a help text
+    that says its default itself."""
+
+    def _get_help_string(self, action):
+        if action.required or "(default:" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="scripts/tune.py",
@@ -465,15 +475,21 @@ def build_parser():
             "Everything after `--` is passed to every run. Search spaces: scripts/search_spaces.py (Table 4). "
             "See the module docstring for the sampler, the storages and resuming."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_DefaultsFormatter,
     )
     parser.add_argument("--algo", required=True, choices=sorted(SEARCH_SPACES), help="algorithm script to tune")
     parser.add_argument("--trials", type=positive_int, default=40, help="trials the study holds at the end")
     parser.add_argument("--storage", default="tune", help="folder (journal file) or RDB URL of the study")
-    parser.add_argument("--study-name", default=None, help="default: the algorithm's name")
+    parser.add_argument("--study-name", default=None, help="name of the study (default: the algorithm's name)")
     parser.add_argument("--output-dir", default=None, help="run folders (default: STORAGE/STUDY_NAME for a folder)")
     parser.add_argument(
-        "--tasks", nargs="+", type=parse_task, default=list(TASK_BOUNDS.items()), metavar="ENV[=LOW:HIGH]"
+        "--tasks",
+        nargs="+",
+        type=parse_task,
+        default=list(TASK_BOUNDS.items()),
+        metavar="ENV[=LOW:HIGH]",
+        help="tuning tasks, each scored min-max normalised between LOW and HIGH (needed for a task not among the "
+        f"defaults) (default: {' '.join(f'{t}={lo}:{hi}' for t, (lo, hi) in TASK_BOUNDS.items())})",
     )
     parser.add_argument("--seeds", type=parse_seeds, default=parse_seeds("8"), help="count, range or list")
     parser.add_argument("--num-iterations", type=positive_int, default=400, help="iterations of every run")
