@@ -1,4 +1,4 @@
-"""What every script shares and no reader needs to see to understand an algorithm (DESIGN.md, Layout)."""
+"""What every script shares and no reader needs to see to understand an algorithm (README: the scripts)."""
 
 from common.envs import PAPER_TASKS, RunningMeanStd, dmc_tasks, episode_limit, make_env, make_vec_env, parse_env_id
 from common.rollout import (
@@ -18,6 +18,7 @@ from common.run import (
     check_finite,
     clip_stats,
     grad_step,
+    load_agent,
     require,
     save_and_evaluate,
     seed_everything,
@@ -29,7 +30,7 @@ __all__ = [
     "PAPER_TASKS", "RunningMeanStd", "dmc_tasks", "episode_limit", "make_env", "make_vec_env", "parse_env_id",
     "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_kl", "gaussian_logprob",
     "normalize_advantages", "numpy_actor",
-    "RunLogger", "check_common_args", "clip_stats", "check_finite", "grad_step", "require", "save_and_evaluate",
-    "seed_everything", "warmup_lr",
+    "RunLogger", "check_common_args", "clip_stats", "check_finite", "grad_step", "load_agent", "require",
+    "save_and_evaluate", "seed_everything", "warmup_lr",
     "StopReport", "kl_early_stopping", "scaling_delta", "traj_kl",
 ]  # fmt: skip

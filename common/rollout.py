@@ -1,6 +1,7 @@
 """Rollout of N complete episodes (one per env, padded and masked), GAE per trajectory, and the flat
 batch every update works on."""
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,19 +166,43 @@ def normalize_advantages(advantages, traj, num_traj, mode):
 
 
 @torch.no_grad()
-def evaluate(env_id, policy, obs_rms, episodes, seed):
-    """Returns of `episodes` episodes with the deterministic mean action and frozen statistics."""
+def evaluate(env_id, policy, obs_rms, episodes, seed, max_steps=None, video_dir=None):
+    """Returns of `episodes` episodes (episode k reset with seed + k) with the deterministic mean action and
+    frozen statistics, each cut after max_steps steps if given. With video_dir, episode k is also written to
+    video_dir/eval_seed{seed + k}.mp4 from env.render(): its first frame is the reset, then one per step
+    (needs imageio-ffmpeg). Returns (returns, video paths)."""
     from common.envs import make_env
 
-    env, obs_rms.frozen, returns = make_env(env_id), True, []
+    env, obs_rms.frozen, returns, videos = make_env(env_id, "rgb_array" if video_dir else None), True, [], []
     low, high = env.action_space.low, env.action_space.high
     for k in range(episodes):
         raw, _ = env.reset(seed=seed + k)
-        total, done = 0.0, False
+        writer = None
+        if video_dir is not None:
+            videos.append(os.path.abspath(os.path.join(video_dir, f"eval_seed{seed + k}.mp4")))
+            writer = _video_writer(videos[-1], env.metadata["render_fps"])
+            writer.append_data(env.render())
+        total, done, steps = 0.0, False, 0
         while not done:
             mean, _ = policy(torch.from_numpy(obs_rms.normalize(raw[None].astype(np.float64))))
             raw, reward, terminated, truncated, _ = env.step(np.clip(mean[0].numpy(), low, high))
-            total, done = total + float(reward), terminated or truncated
+            steps += 1
+            total, done = total + float(reward), terminated or truncated or steps == max_steps
+            if writer is not None:
+                writer.append_data(env.render())
+        if writer is not None:
+            writer.close()
         returns.append(total)
     env.close()
-    return returns
+    return returns, videos
+
+
+def _video_writer(path, fps):
+    """An mp4 writer: imageio with the ffmpeg binary that the imageio-ffmpeg wheel ships."""
+    try:
+        import imageio.v2 as imageio
+        import imageio_ffmpeg  # noqa: F401  (the plugin imageio needs for mp4)
+    except ImportError:
+        raise SystemExit('error: videos need imageio-ffmpeg: pip install -e ".[video]"') from None
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    return imageio.get_writer(path, fps=fps, codec="libx264", macro_block_size=1)

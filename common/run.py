@@ -310,6 +310,16 @@ class RunLogger:
         return False
 
 
+EVAL_SEED_OFFSET = 1_000_000  # evaluation episode k of a run with --seed s is reset with s + offset + k
+
+
+def eval_summary(returns, seed, checkpoint, **extra):
+    """eval.json's content: the returns, the seeds of their episodes and the checkpoint's absolute path."""
+    return {"episodes": len(returns), "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+            "returns": returns, "seeds": [seed + k for k in range(len(returns))],
+            "checkpoint": os.path.abspath(checkpoint), **extra}  # fmt: skip
+
+
 def save_and_evaluate(run, args, agent, obs_rms):
     """--save-model: model.pt with policy, value and observation statistics. --eval-episodes N: load it
     back (torch.load(..., weights_only=True)) and evaluate the deterministic mean action with frozen
@@ -323,8 +333,37 @@ def save_and_evaluate(run, args, agent, obs_rms):
         checkpoint = torch.load(path, weights_only=True)
         agent.load_state_dict(checkpoint["agent"])
         obs_rms.load_state_dict(checkpoint["obs_rms"])
-        returns = evaluate(args.env_id, agent.policy, obs_rms, args.eval_episodes, seed=args.seed + 1_000_000)
-        summary = {"episodes": len(returns), "return_mean": float(np.mean(returns)),
-                   "return_std": float(np.std(returns)), "returns": returns, "checkpoint": path}  # fmt: skip
+        seed = args.seed + EVAL_SEED_OFFSET
+        returns, _ = evaluate(args.env_id, agent.policy, obs_rms, args.eval_episodes, seed=seed)
+        summary = eval_summary(returns, seed, path)
         run.write_json("eval.json", summary)
         run.eval_return = summary["return_mean"]
+
+
+def load_agent(run_dir):
+    """(agent, obs_rms, config) of a run folder: the script's own Agent (its module imported by config.json's
+    "algo" from the repository root) with model.pt's weights, and the observation statistics of model.pt,
+    frozen. The agent is in eval mode without gradients: for evaluation, videos, analysis."""
+    import importlib
+
+    from common.envs import RunningMeanStd
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        config = json.load(f)
+    path = os.path.join(run_dir, "model.pt")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no checkpoint (train with --save-model or --eval-episodes N)")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    module = importlib.import_module(config["algo"])
+    checkpoint = torch.load(path, weights_only=True)
+    obs_dim, act_dim = checkpoint["obs_rms"]["mean"].shape[0], checkpoint["agent"]["actor_logstd"].shape[0]
+    a = config["args"]
+    agent = module.Agent(obs_dim, act_dim, tuple(a["policy_hidden_sizes"]), tuple(a["value_hidden_sizes"]))
+    agent.load_state_dict(checkpoint["agent"])
+    agent.eval().requires_grad_(False)
+    obs_rms = RunningMeanStd((obs_dim,))
+    obs_rms.load_state_dict(checkpoint["obs_rms"])
+    obs_rms.frozen = True
+    return agent, obs_rms, config

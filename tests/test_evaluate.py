@@ -1,0 +1,75 @@
+"""A saved run folder after the fact: common.load_agent rebuilds the agent (the same returns as the training
+script's own evaluation), scripts/evaluate.py writes eval.json with its seeds and renders mp4 videos."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from conftest import ROOT, TINY, read_json, run_script
+
+import common
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    runs = tmp_path_factory.mktemp("runs")
+    run_script("spo.py", *TINY, "--output-dir", runs, "--run-name", "r", "--eval-episodes", "2", "--seed", "5")
+    return runs / "r"
+
+
+def evaluate(run_dir, *args):
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(run_dir), *map(str, args)],
+                          capture_output=True, text=True, timeout=600, cwd="/")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_scripts_eval_json_records_seeds_and_absolute_checkpoint(trained):
+    ev = read_json(trained / "eval.json")
+    assert ev["seeds"] == [5 + 1_000_000, 5 + 1_000_001] and len(ev["returns"]) == 2
+    assert os.path.isabs(ev["checkpoint"]) and os.path.samefile(ev["checkpoint"], trained / "model.pt")
+
+
+def test_load_agent_rebuilds_the_trained_agent(trained):
+    agent, obs_rms, config = common.load_agent(trained)
+    assert config["algo"] == "spo" and type(agent).__module__ == "spo" and obs_rms.frozen
+    saved = torch.load(trained / "model.pt", weights_only=True)
+    assert all(torch.equal(v, saved["agent"][k]) for k, v in agent.state_dict().items())
+    assert (obs_rms.mean == saved["obs_rms"]["mean"].numpy()).all() and obs_rms.count > 1000  # not a fresh one
+    assert not any(p.requires_grad for p in agent.parameters())
+    returns, _ = common.evaluate(config["args"]["env_id"], agent.policy, obs_rms, 2, seed=5 + 1_000_000)
+    assert returns == read_json(trained / "eval.json")["returns"]  # bit for bit the training script's evaluation
+
+
+def test_evaluate_py_writes_eval_json(trained):
+    before = read_json(trained / "eval.json")
+    out = evaluate(trained, "--episodes", "2")
+    after = read_json(trained / "eval.json")
+    assert after["returns"] == before["returns"] and after["seeds"] == before["seeds"]  # default seeds: the same
+    assert f"wrote {trained / 'eval.json'}" in out
+    evaluate(trained, "--episodes", "1", "--seed", "3", "--max-steps", "20")
+    short = read_json(trained / "eval.json")
+    assert short["seeds"] == [3] and short["max_steps"] == 20 and 0 <= short["returns"][0] <= 20  # reward <= 1
+
+
+def test_evaluate_py_renders_a_video(trained):
+    import imageio.v3 as iio
+
+    out = evaluate(trained, "--episodes", "2", "--seed", "11", "--video", "--max-steps", "30")
+    videos = sorted((trained / "videos").glob("*.mp4"))
+    assert [v.name for v in videos] == ["eval_seed11.mp4", "eval_seed12.mp4"]
+    assert read_json(trained / "eval.json")["videos"] == [str(v) for v in videos] and f"video: {videos[0]}" in out
+    frames = iio.imread(videos[0])
+    assert frames.shape == (31, 240, 240, 3)  # the reset frame, then one per step
+    assert frames.std() > 5  # an image, not a blank frame
+    first, second = iio.imread(videos[0]), iio.imread(videos[1])
+    assert not (first[0] == second[0]).all()  # two seeds, two initial states
+
+
+def test_evaluate_py_without_a_checkpoint(tmp_path):
+    run_script("ppo_baseline.py", *TINY, "--num-iterations", "1", "--output-dir", tmp_path, "--run-name", "r")
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(tmp_path / "r")],
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 1 and "no checkpoint" in proc.stderr and "Traceback" not in proc.stderr
