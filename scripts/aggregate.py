@@ -672,6 +672,16 @@ def parse_args(argv=None):
     return args
 
 
+def left_out_note(excluded):
+    """`N run(s) left out (2 duplicate, 1 not completed): see excluded.md`: the reasons by kind."""
+    kinds = {}
+    for r in excluded:
+        kind = re.split(r" of |:| \(", r.status, maxsplit=1)[0]  # "duplicate", "not completed", "no result.json"
+        kinds[kind] = kinds.get(kind, 0) + 1
+    reasons = ", ".join(f"{n} {kind}" for kind, n in kinds.items())
+    return f"\n{len(excluded)} run(s) left out ({reasons}): see excluded.md\n"
+
+
 def main(argv=None):
     args = parse_args(argv)
     out = args.out or os.path.join(args.runs_dir, "analysis")
@@ -688,7 +698,7 @@ def main(argv=None):
     table, envs = score_table(runs, groups)
     table_md = table_markdown(table, envs, groups, args.decimals)
     if excluded:
-        table_md += f"\n{len(excluded)} run(s) left out (not completed): see excluded.md\n"
+        table_md += left_out_note(excluded)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(table_md)
     write_table_csv(os.path.join(out, "table.csv"), table, envs, groups)
@@ -734,7 +744,7 @@ def main(argv=None):
             else:
                 print(f"warning: no numeric {args.plot_against} in the runs' config.json: no {name}", file=sys.stderr)
     if excluded:
-        agg_md += f"\n{len(excluded)} run(s) left out (not completed): see excluded.md\n"
+        agg_md += left_out_note(excluded)
     with open(os.path.join(out, "aggregate.md"), "w") as f:
         f.write(agg_md)
 

@@ -1,4 +1,4 @@
-"""A one-node SLURM cluster on localhost for the tests (see /work/shared/SLURM-ON-ONE-MACHINE.md).
+"""A one-node SLURM cluster on localhost for the tests (needs root and Debian's slurm-wlm and munge, see below).
 
 munged, slurmctld and slurmd run in the foreground as children of the test process, every file (munge
 key and socket, slurm.conf, state, spool, logs) lives in a temporary folder, the ports are free ones, and

@@ -124,7 +124,8 @@ def test_incomplete_runs_are_left_out_and_reported(table2):
     assert "sweep/cheetah-run__spo__7`: no result.json" in excluded
     assert "x_copy/cheetah-run__spo__1`: duplicate of" in excluded
     assert "left out: sweep/cheetah-run__ppo_trajkl__9" in stderr
-    assert "3 run(s) left out" in (out / "table.md").read_text()
+    note = "3 run(s) left out (1 not completed, 1 no result.json, 1 duplicate): see excluded.md"
+    assert note in (out / "table.md").read_text() and note in (out / "aggregate.md").read_text()
     status = {r["path"]: r["status"] for r in read_csv(out / "runs.csv")}
     assert len(status) == 4 + 4 + 4 + 3 + 3
     assert status["sweep/cheetah-run__ppo_trajkl__1"] == "completed"
