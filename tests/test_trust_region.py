@@ -374,3 +374,103 @@ def test_spu_sample_estimate_is_the_authors():
     assert spu.spu_loss(logr.exp(), adv, kl, delta=0.04, kl_eps=eps, lam=lam, loss_denom=2)[1] is True
     loss.backward()  # d/dl [(0.5 l^2 - e^l A / lambda) keep] / 2: the masked samples give no gradient
     torch.testing.assert_close(logr.grad, (logr.detach() - r * adv / lam) * keep / 2)
+
+
+# TRPO's step against the explicit-Hessian natural-gradient step
+
+
+@pytest.mark.parametrize("damping", [0.01, 0.1])
+def test_trpo_full_step_is_the_natural_gradient_step_of_the_explicit_hessian(damping):
+    """--kl-estimate exact, enough CG iterations to converge (34 parameters) and a max_kl small enough that the
+    line search takes the full step: the step is sqrt(2 max_kl / x^T H x) x with x = H^-1 g, H the Hessian of the
+    mean exact KL at the old parameters (autograd.functional.hessian) plus damping, g the surrogate's gradient."""
+    agent = small_policy()
+    b, advantages = synthetic_batch(agent)
+    params = agent.policy_parameters()
+    theta = trpo.flat(params).detach().clone()
+    sizes = [p.numel() for p in params]
+    names = [name for name, _ in agent.actor_mean.named_parameters()]
+
+    def policy_at(theta):
+        *tensors, logstd = torch.split(theta, sizes)
+        shaped = {n: t.view_as(p) for n, t, p in zip(names, tensors, agent.actor_mean.parameters())}
+        mean = torch.func.functional_call(agent.actor_mean, shaped, (b["obs"],))
+        return mean, logstd.exp().expand_as(mean)
+
+    def mean_kl(theta):
+        mean, std = policy_at(theta)
+        old = Independent(Normal(b["means"], b["stds"]), 1)
+        return torch.distributions.kl_divergence(old, Independent(Normal(mean, std), 1)).mean()
+
+    def surrogate(theta):
+        mean, std = policy_at(theta)
+        ratio = (Independent(Normal(mean, std), 1).log_prob(b["actions"]) - b["logprobs"]).exp()
+        return (ratio * advantages).sum()  # loss_denom 1: g large enough that CG runs to convergence
+
+    h = torch.autograd.functional.hessian(mean_kl, theta) + damping * torch.eye(theta.numel(), dtype=theta.dtype)
+    g = torch.autograd.functional.jacobian(surrogate, theta)
+    assert torch.linalg.eigvalsh(h).min() >= damping * (1 - 1e-9)  # positive definite: H is a Fisher matrix
+    x = torch.linalg.solve(h, g)
+    max_kl = 0.002
+    expected = (2 * max_kl / (x @ h @ x)) ** 0.5 * x
+    _, stats = trpo.trpo_step(agent.policy, params, b, advantages, 1, "exact", max_kl, damping, 100, 0.4, 14)
+    assert stats["step_accepted"] == 1 and stats["linesearch_iters"] == 1, stats  # the full step
+    step = trpo.flat(agent.policy_parameters()).detach() - theta
+    torch.testing.assert_close(step, expected, rtol=1e-5, atol=1e-7)
+    # the step is not the gradient's direction: a plain (scaled) gradient step would differ
+    cos = (g @ step / (g.norm() * step.norm())).item()
+    assert cos < 0.99, cos
+
+
+# The direction of the exact KL each loss receives (--kl-estimate exact)
+
+
+def test_exact_kl_directions_tr_ppo_rb_old_to_new_spu_new_to_old():
+    """Old N(0.2, 1) and new N(-0.1, 2) per dim: KL(old || new) = 0.4 and KL(new || old) = 1.27 per dim differ."""
+    old_mean, old_std = torch.full((4, 2), 0.2), torch.ones(4, 2)
+    new_mean, new_std = torch.full((4, 2), -0.1), torch.full((4, 2), 2.0)
+    old, new = Independent(Normal(old_mean, old_std), 1), Independent(Normal(new_mean, new_std), 1)
+    old_to_new, new_to_old = torch.distributions.kl_divergence(old, new), torch.distributions.kl_divergence(new, old)
+    assert (new_to_old - old_to_new).abs().min() > 0.5
+    b = {"means": old_mean, "stds": old_std}
+    logratio = torch.zeros(4)  # unused by the exact estimates
+    torch.testing.assert_close(tr_ppo_rb.sample_kl(logratio, b, new_mean, new_std, "exact"), old_to_new)
+    torch.testing.assert_close(spu.spu_kl(logratio, b, new_mean, new_std, "exact"), new_to_old)
+
+
+@pytest.mark.parametrize("script", ["tr_ppo_rb", "spu"])
+def test_exact_kl_reaching_the_loss_of_a_real_run(script, tmp_path, monkeypatch):
+    """In process, --kl-estimate exact: at every call of the loss, the kl it receives is, exactly, the per-state KL
+    of the batch's behaviour policy and the policy's last output in the script's direction (TR-PPO-RB: KL(pi_old ||
+    pi_theta), SPU: KL(pi_theta || pi_old)); the other direction differs once the policy has moved."""
+    module = {"tr_ppo_rb": tr_ppo_rb, "spu": spu}[script]
+    loss_name = {"tr_ppo_rb": "tr_ppo_rb_loss", "spu": "spu_loss"}[script]
+    batches, outputs, checked = [], [], []
+    real_flatten, real_policy, real_loss = common.flatten, module.Agent.policy, getattr(module, loss_name)
+
+    def recording_flatten(*a, **k):
+        batches.append(real_flatten(*a, **k))
+        return batches[-1]
+
+    def recording_policy(self, obs):
+        outputs.append(real_policy(self, obs))
+        return outputs[-1]
+
+    def recording_loss(ratio, advantages, kl, *a):
+        b, (mean, std) = batches[-1], (t.detach() for t in outputs[-1])
+        old_new = common.gaussian_kl(b["means"], b["stds"], mean, std)
+        new_old = common.gaussian_kl(mean, std, b["means"], b["stds"])
+        expected, other = (old_new, new_old) if script == "tr_ppo_rb" else (new_old, old_new)
+        assert torch.equal(kl.detach(), expected)
+        checked.append(not torch.allclose(kl.detach(), other, rtol=0, atol=1e-9))
+        return real_loss(ratio, advantages, kl, *a)
+
+    monkeypatch.setattr(common, "flatten", recording_flatten)
+    monkeypatch.setattr(module.Agent, "policy", recording_policy)
+    monkeypatch.setattr(module, loss_name, recording_loss)
+    args = module.Args(
+        env_id="InvertedPendulum-v5", num_envs=2, num_iterations=2, kl_estimate="exact", output_dir=str(tmp_path),
+        run_name="r", quiet=True,
+    )  # fmt: skip
+    module.main(args)
+    assert len(checked) > 2 and sum(checked) >= len(checked) // 2, checked  # the directions told apart
