@@ -56,17 +56,21 @@ def test_bad_argument_fails_before_anything_starts(runs_dir):
     assert not runs_dir.exists()
 
 
-# Measured with these arguments (seed 1, N = 8, 25 iterations, no warm-up): return_mean at iteration 1 was 8.75
-# for all four; the mean of the last 3 iterations was espo 40.8, spo 307.9, rpo 1000.0, alphappo 29.2.
-LEARNING_FLOOR = {"espo.py": 20, "spo.py": 100, "rpo.py": 100, "alphappo.py": 20}
+# Measured with these arguments (seed 1, N = 8, 25 iterations, no warm-up) at the earlier defaults: return_mean at
+# iteration 1 was 8.75 for all four; the mean of the last 3 iterations was espo 40.8, spo 307.9, rpo 1000.0.
+# AlphaPPO at the current defaults (the authors' code), seeds 1-4: iteration 1 7.5, 10.2, 5.9, 7.4 (the initial,
+# random policy); the mean of the last 3 of 25 iterations 301, 149, 68, 785: its floor 40 holds for all four with
+# a 70% margin on the worst, and a random policy stays near 10. Two seeds for AlphaPPO.
+LEARNING_FLOOR = {"espo.py": 20, "spo.py": 100, "rpo.py": 100, "alphappo.py": 40}
+LEARNING_RUNS = [(script, 1) for script in SCRIPTS] + [("alphappo.py", 2)]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("script", SCRIPTS)
-def test_learns_inverted_pendulum(script, runs_dir):
+@pytest.mark.parametrize("script,seed", LEARNING_RUNS)
+def test_learns_inverted_pendulum(script, seed, runs_dir):
     run_script(
         script, "--env-id", "InvertedPendulum-v5", "--num-envs", "8", "--num-iterations", "25",
-        "--lr-warmup-iterations", "0", "--quiet", "--output-dir", runs_dir, "--run-name", "r",
+        "--lr-warmup-iterations", "0", "--seed", seed, "--quiet", "--output-dir", runs_dir, "--run-name", "r",
     )  # fmt: skip
     returns = [float(r["return_mean"]) for r in read_metrics(runs_dir / "r")]
     first, last = returns[0], sum(returns[-3:]) / 3

@@ -58,12 +58,38 @@ def test_same_seed_same_metrics(script, runs_dir):
     check_constraint_figures(script, read_metrics(runs_dir / "a"))
 
 
-def test_spu_stops_its_epochs_once_the_mean_kl_exceeds_delta(runs_dir):
-    run_script("spu.py", *PENDULUM, "--output-dir", runs_dir, "--run-name", "r", "--lr-warmup-iterations", "0",
-               "--delta", "1e-7")  # fmt: skip
-    for r in read_metrics(runs_dir / "r"):
-        # the first pass is at r = 1 (kl 0): one step, and the next pass is beyond delta: K = 1 exactly
-        assert int(r["policy_steps"]) == 1 and float(r["kl_spu"]) > 1e-7, r
+def test_spu_stops_its_epochs_at_the_first_pass_whose_mean_kl_exceeds_delta(tmp_path, monkeypatch):
+    """In process: the batch-mean kl given to spu_loss at every pass of the epoch loop is recorded and the rule
+    replayed against the logged K: K passes within delta, each followed by a step, then (if K < 15) the first pass
+    beyond delta, whose parameters are kept (kl_spu). delta 0.005 on this run gives K = 7, 15, 12, 12: both an early
+    stop and the full 15 epochs (delta 1e-7, as before, gave K = 1 whatever the rule)."""
+    import spu
+
+    passes = []
+    real_loss = spu.spu_loss
+
+    def recording_loss(ratio, advantages, kl, delta, *a):
+        loss, stop = real_loss(ratio, advantages, kl, delta, *a)
+        passes.append(kl.detach().mean().item())
+        assert stop == (passes[-1] > delta)
+        return loss, stop
+
+    monkeypatch.setattr(spu, "spu_loss", recording_loss)
+    delta, epochs = 0.005, 15
+    args = spu.Args(
+        env_id="InvertedPendulum-v5", num_envs=2, num_iterations=4, delta=delta, output_dir=str(tmp_path),
+        run_name="r", quiet=True,
+    )  # fmt: skip
+    spu.main(args)
+    rows, i, stopped = read_metrics(tmp_path / "r"), 0, 0
+    for r in rows:
+        k = int(r["policy_steps"])
+        assert passes[i] == 0.0 and all(kl <= delta for kl in passes[i : i + k]), (k, passes[i : i + k + 1])
+        if k < epochs:
+            assert passes[i + k] > delta and float(r["kl_spu"]) == pytest.approx(passes[i + k], rel=1e-6)
+            stopped += 1
+        i += k + (k < epochs)
+    assert i == len(passes) and 0 < stopped < len(rows), [r["policy_steps"] for r in rows]
 
 
 BAD_ARGS = [
@@ -123,14 +149,17 @@ def test_nan_stops_the_run_with_a_readable_folder(script, runs_dir):
 # 493.3 (trpo, 14 iterations), 151.2 (tr_ppo_rb, 30) and 114.9 (spu, 18). At the authors' defaults TRPO learns
 # this task more slowly (each of the 256-256 policy, per-trajectory advantages, the sample KL and the value clip
 # slowed it in a one-change-at-a-time check): 16 after 14 iterations; after 40, 59.3 (seed 1) and 1000 (seed 2).
-LEARNING = [("trpo.py", 40, 40), ("tr_ppo_rb.py", 30, 60), ("spu.py", 18, 90)]
+# SPU at the current defaults, seeds 1-4: iteration 1 7.5, 10.2, 5.9, 7.4 (the initial, random policy); the mean of
+# the last 3 of 18 iterations 91, 91, 74, 71 (the earlier floor 90 passed by 1%), of 25 iterations 372, 77, 131,
+# 171: the floor 40 holds for all four with a 90% margin on the worst. Two seeds for SPU.
+LEARNING = [("trpo.py", 40, 40, 1), ("tr_ppo_rb.py", 30, 60, 1), ("spu.py", 25, 40, 1), ("spu.py", 25, 40, 2)]
 
 
-@pytest.mark.parametrize("script,iterations,threshold", LEARNING)
-def test_learns_inverted_pendulum(script, iterations, threshold, runs_dir):
+@pytest.mark.parametrize("script,iterations,threshold,seed", LEARNING)
+def test_learns_inverted_pendulum(script, iterations, threshold, seed, runs_dir):
     run_script(
         script, "--env-id", "InvertedPendulum-v5", "--num-envs", "8", "--num-iterations", iterations,
-        "--lr-warmup-iterations", "0", "--seed", "1", "--quiet", "--output-dir", runs_dir, "--run-name", "r",
+        "--lr-warmup-iterations", "0", "--seed", seed, "--quiet", "--output-dir", runs_dir, "--run-name", "r",
     )  # fmt: skip
     rows = read_metrics(runs_dir / "r")
     returns = [float(r["return_mean"]) for r in rows]
@@ -165,3 +194,41 @@ def test_diff_against_ppo_baseline_is_the_algorithm_only(script):
         ("            for _ in range(value_steps):", None),  # to the end of the file
     ]:  # fmt: skip
         assert between(ours, start, end) == between(base, start, end), start
+
+
+def test_tr_ppo_rb_rollback_frac_is_the_rules_fraction_at_the_kept_parameters(tmp_path, monkeypatch):
+    """rollback_frac against the authors' rule recomputed here at the policy's output on the batch after the last
+    step: kl = log pi_old - log pi_theta >= delta and r A >= A, A normalised per trajectory. On cartpole (M = 2000
+    samples per batch) it is 2.6% and 1.0%: neither 0 nor 1, nor the fraction at the first epoch (0, at r = 1)."""
+    import common
+    import tr_ppo_rb
+
+    batches, outputs = [], []
+    real_flatten, real_policy = common.flatten, tr_ppo_rb.Agent.policy
+
+    def recording_flatten(*a, **k):
+        batches.append(real_flatten(*a, **k))
+        outputs.append(None)
+        return batches[-1]
+
+    def recording_policy(self, obs):
+        out = real_policy(self, obs)
+        if batches and obs is batches[-1]["obs"]:
+            outputs[-1] = tuple(t.detach() for t in out)  # the last call on the batch: the final parameters
+        return out
+
+    monkeypatch.setattr(common, "flatten", recording_flatten)
+    monkeypatch.setattr(tr_ppo_rb.Agent, "policy", recording_policy)
+    args = tr_ppo_rb.Args(env_id="cartpole-balance", num_envs=2, num_iterations=2, output_dir=str(tmp_path),
+                          run_name="r", quiet=True)  # fmt: skip
+    tr_ppo_rb.main(args)
+    rows = read_metrics(tmp_path / "r")
+    fracs = []
+    for row, b, (mean, std) in zip(rows, batches, outputs):
+        logp = common.gaussian_logprob(mean, std, b["actions"])
+        kl, ratio = b["logprobs"] - logp, (logp - b["logprobs"]).exp()
+        adv = common.normalize_advantages(b["advantages"], b["traj"], 2, "trajectory")
+        expected = ((kl >= args.delta) & (ratio * adv >= adv)).float().mean().item()
+        assert float(row["rollback_frac"]) == pytest.approx(expected, rel=1e-6), (row["rollback_frac"], expected)
+        fracs.append(float(row["rollback_frac"]))
+    assert len(fracs) == 2 and all(0.005 < f < 0.5 for f in fracs), fracs
