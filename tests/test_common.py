@@ -169,5 +169,13 @@ def test_running_mean_std_matches_numpy_and_round_trips():
     other.frozen = True
     other.update(rng.normal(size=(10, 4)))
     np.testing.assert_array_equal(other.mean, rms.mean)
-    x = rng.normal(size=(3, 4)) * 1000
-    assert np.abs(rms.normalize(x)).max() <= 10.0 and rms.normalize(x).dtype == np.float32
+    # inside the clip range: (x - mean) / sqrt(var + eps) of all the data seen; outside it: +-10
+    x = rng.normal(3.0, 2.0, size=(6, 4))
+    x[0, 0], x[1, 1] = 1e4, -1e4
+    expected = (x - allx.mean(0)) / np.sqrt(allx.var(0) + 1e-8)
+    inside = np.abs(expected) < 10
+    assert inside.sum() == 22 and np.abs(expected[inside]).max() > 1  # not all clipped, nor all near 0
+    out = rms.normalize(x)
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out[inside], expected[inside], rtol=1e-4)
+    assert out[0, 0] == 10.0 and out[1, 1] == -10.0

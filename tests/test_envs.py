@@ -1,5 +1,7 @@
 """The DMC wrapper, env-id parsing and the rollout of N complete episodes."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -113,7 +115,22 @@ def test_rollout_of_complete_episodes_pads_and_masks():
             assert ep.final_obs[j, 0].item() == pytest.approx(n, abs=1e-4)
         expected = common.gaussian_logprob(ep.means, ep.stds, ep.actions)
         torch.testing.assert_close(ep.logprobs, expected)
-        assert 0.5 < ep.actions.std().item() < 1.5  # sampled from N(0, 1)
+
+
+def test_rollout_samples_actions_from_the_policy():
+    """Seeded, 1000 actions from N(0.3, 0.5^2): their mean and std within 3.5 standard errors (0.016, 0.011);
+    a halved or squared std (0.25), or the std left out (1), is far outside."""
+    torch.manual_seed(0)  # collect_episodes draws its numpy generator's seed from torch's
+    envs = gym.vector.SyncVectorEnv([lambda n=n: EndsAt(n) for n in (400, 600)])
+    agent = ConstantAgent()
+    with torch.no_grad():
+        agent.actor_mean[0].bias.fill_(0.3)
+        agent.actor_logstd.fill_(math.log(0.5))
+    ep = common.collect_episodes(envs, common.RunningMeanStd((1,)), agent, max_steps=1000)
+    actions = ep.actions[ep.mask.bool()]
+    assert actions.numel() == 1000
+    assert abs(actions.mean().item() - 0.3) < 0.055 and abs(actions.std().item() - 0.5) < 0.04
+    assert torch.all(ep.stds[ep.mask.bool()] == 0.5) and torch.allclose(ep.means[ep.mask.bool()], torch.tensor(0.3))
 
 
 def test_rollout_records_pi_old_exactly_and_is_seeded():
