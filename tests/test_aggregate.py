@@ -152,17 +152,25 @@ def test_ci_contains_point_and_narrows_with_more_seeds():
     for stat in ("iqm", "mean"):
         width_few, width_many = few[stat][2] - few[stat][1], many[stat][2] - many[stat][1]
         assert width_many < 0.6 * width_few, (stat, width_few, width_many)
+    # the level is 95%: the bootstrap mean of 3 tasks x 30 seeds is close to normal with sd sqrt(sum_t var_t / n) / 3
+    # (var_t with ddof 0, as the bootstrap resamples), so each half-width is 1.96 sd; measured within 1%, where a 90%
+    # interval's is 0.84 x 1.96 sd
+    sd = np.sqrt(sum(t.var() / len(t) for t in sweep(30))) / 3
+    point, lo, hi = many["mean"]
+    assert point - lo == pytest.approx(1.96 * sd, rel=0.05) and hi - point == pytest.approx(1.96 * sd, rel=0.05)
 
 
 def test_numpy_bootstrap_for_ragged_seeds_agrees_with_rliable():
     rng = np.random.default_rng(1)
     per_task = [rng.uniform(lo, lo + 0.4, size=10) for lo in (0.1, 0.3, 0.5, 0.6)]
-    by_rliable = aggregate.bootstrap_ci(per_task, reps=3000)
-    point, ci = aggregate.ragged_stratified_bootstrap(per_task, reps=3000)
+    """Equal seed counts, so that rliable can compute it too. With 20000 replicates the two 95% intervals' bounds
+    differed by at most 0.0004 (widths 0.082 and 0.068); a 90% interval's bounds by 0.005 to 0.007."""
+    by_rliable = aggregate.bootstrap_ci(per_task, reps=20000)
+    point, ci = aggregate.ragged_stratified_bootstrap(per_task, reps=20000)
     for i, stat in enumerate(("iqm", "mean")):
         assert point[i] == pytest.approx(by_rliable[stat][0])
-        assert ci[0, i] == pytest.approx(by_rliable[stat][1], abs=0.01)
-        assert ci[1, i] == pytest.approx(by_rliable[stat][2], abs=0.01)
+        assert ci[0, i] == pytest.approx(by_rliable[stat][1], abs=0.002)
+        assert ci[1, i] == pytest.approx(by_rliable[stat][2], abs=0.002)
 
 
 def test_group_by_and_plot_against(tmp_path):

@@ -104,7 +104,9 @@ def test_study_completes_resumes_and_keeps_its_objective(tmp_path):
         run_dir = storage / "ppo_baseline" / f"trial_{t.number:04d}" / "InvertedPendulum-v5__ppo_baseline__1"
         assert json.loads((run_dir / "result.json").read_text())["completed"] is True
         config = json.loads((run_dir / "config.json").read_text())
-        assert json.dumps(config).count(str(t.params["update_epochs"])) >= 1
+        assert config["args"]["update_epochs"] == int(t.params["update_epochs"])  # the trial's values were run
+        for name in ("learning_rate", "max_grad_norm"):
+            assert config["args"][name] == t.params[name], name  # passed on as repr(float): exactly
         assert t.value == pytest.approx(expected_score(run_dir, 2, 0.0, 1000.0))
         for name in ("learning_rate", "update_epochs", "max_grad_norm"):
             assert name in t.params
