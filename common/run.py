@@ -105,7 +105,8 @@ def _write_json(path, obj):
 
 
 def _interrupt(signum, frame):
-    """SIGTERM (kill, timeout, a SLURM time limit) ends a run as Ctrl-C does: a readable, incomplete folder."""
+    """SIGTERM (kill, timeout, a SLURM time limit) and SIGINT end a run as Ctrl-C does: a readable, incomplete
+    folder."""
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
@@ -155,7 +156,9 @@ class RunLogger:
             import wandb
 
             self.wandb = wandb.init(project=args.wandb_project, name=self.run_name, config=config, dir=self.dir)
-        signal.signal(signal.SIGTERM, _interrupt)
+        # SIGINT too: a process started with `&` from a script inherits SIGINT ignored, and Ctrl-C must still stop it
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, _interrupt)
         quiet = args.quiet or not sys.stdout.isatty()
         self.bar = tqdm(total=args.num_iterations, disable=quiet, desc=self.run_name, dynamic_ncols=True)
 
