@@ -106,8 +106,15 @@ def _write_json(path, obj):
 
 def _interrupt(signum, frame):
     """SIGTERM (kill, timeout, a SLURM time limit) and SIGINT end a run as Ctrl-C does: a readable, incomplete
-    folder."""
+    folder. The first disarms both, so that a second (on a SLURM time limit the script gets SIGTERM, then the
+    SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _ignore)
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _ignore(signum, frame):
+    """A further interrupt while the first is handled: the run is already stopping."""
 
 
 def _git_commit(folder):
