@@ -5,9 +5,11 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -209,3 +211,34 @@ def test_storage_shared_by_concurrent_processes(tmp_path, kind):
     assert len(trials) == workers * per_worker
     assert sorted(t.number for t in trials) == list(range(workers * per_worker))
     assert all(t.state == TrialState.COMPLETE and t.value == t.params["learning_rate"] for t in trials)
+
+
+@needs_optuna
+def test_sigterm_stops_the_runs_and_requeues_the_trial(tmp_path):
+    """SIGTERM to tune.py (a SLURM time limit) while a trial's run trains: the run's folder says completed: false,
+    the trial is failed with the reason, and a waiting trial holds its parameters and its run folders."""
+    storage = tmp_path / "study"
+    cmd = [sys.executable, str(TUNE), "--algo", "ppo_baseline", "--trials", "1", "--storage", str(storage),
+           "--sampler-seed", "0", *TINY[:-4], "--num-iterations", "100000", "--num-envs", "2"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    run_dir = storage / "ppo_baseline" / "trial_0000" / "InvertedPendulum-v5__ppo_baseline__1"
+    try:
+        deadline = time.time() + 180
+        while not ((run_dir / "metrics.csv").exists() and (run_dir / "metrics.csv").read_text().count("\n") >= 2):
+            assert proc.poll() is None and time.time() < deadline, proc.communicate()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0 and "interrupted; failed, and its parameters queued again" in stdout, stdout + stderr
+    result = json.loads((run_dir / "result.json").read_text())
+    assert result["completed"] is False and result["error"].startswith("interrupted"), result
+    trials = load(storage, "ppo_baseline").get_trials()
+    assert [t.state for t in trials] == [TrialState.FAIL, TrialState.WAITING], trials
+    assert trials[0].user_attrs["requeued"] == "interrupted (Ctrl-C or SIGTERM)"
+    assert trials[1].user_attrs["run_group"] == "trial_0000"  # the same run folders: resumed, not redone
+    again = load(storage, "ppo_baseline").ask(tune.distributions("ppo_baseline"))
+    assert again.number == 1 and again.params == trials[0].params
