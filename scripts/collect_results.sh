@@ -13,6 +13,8 @@ regenerates the tables and figures from the copies alone (needs pip install -e "
 
   \${PYTHON:-python} scripts/aggregate.py RESULTS_DIR/runs --out RESULTS_DIR/analysis
 
+  -h, --help          this text
+
 Re-running it refreshes the copies. Exit status: aggregate.py's, or 2 on bad arguments.
 EOF
 }

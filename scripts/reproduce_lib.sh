@@ -15,9 +15,9 @@ TOTAL_RUNS=0 N_SWEEPS=0 FAILED_SWEEPS=0
 REPRO_FLAGS_HELP='  --seeds S           seeds per (task, config): a count (10 = seeds 1..10), a range (0-9) or a
                       list ("1 2 3") (default 10, as the paper)
   --iterations I      shrink the budget: I iterations (batches of --num-envs episodes) per run instead
-                      of the scripts'"'"' 400, and the learning-rate warm-up to I/10 iterations (40 of 400
-                      in the paper; override with -- --lr-warmup-iterations W). Use a new --output-dir
-                      when you change it: completed runs are skipped whatever their budget
+                      of the scripts'"'"' 400 (the defaults have no learning-rate warm-up; a run given one with
+                      -- --lr-warmup-iterations W keeps W). Use a new --output-dir when you change it:
+                      completed runs are skipped whatever their budget
   --envs "E F ..."    tasks (`paper` = the 13 of Table 2)
   --output-dir DIR    where the run folders go
   --jobs N            local: runs at a time (default: the number of cores)
@@ -102,8 +102,7 @@ sweep() {
     shift 2
     local run_args=("$@")
     if [[ -n "$ITERATIONS" ]]; then
-        local warmup=$(((ITERATIONS + 5) / 10))
-        run_args+=(--num-iterations "$ITERATIONS" --lr-warmup-iterations "$warmup")
+        run_args+=(--num-iterations "$ITERATIONS")  # no warm-up to shrink: the defaults have none
     fi
     run_args+=(${EXTRA[@]+"${EXTRA[@]}"})
     n=$(($(wc -w <<<"$algos") * $(count_envs) * $(count_seeds)))

@@ -17,7 +17,7 @@ The grid is the one the launchers recorded in DIR/sweep_runs.tsv, or the one giv
 and --seeds (as for the launchers). Re-running the launcher with the same grid runs what is not completed.
 
   --algos "A B ..."   algorithm scripts of the grid (instead of the recorded grid; as for the launchers)
-  --envs "E F ..."    env ids of the grid, or `paper` for the 13 tasks
+  --envs "E F ..."    env ids of the grid, or \`paper\` for the 13 tasks
   --seeds S           seeds of the grid: a count (10 = seeds 1..10), a range (0-9) or a list ("1 2 3")
   --all               list every run (default: at most 20 of each state; failed runs are always all listed)
   -h, --help          this text

@@ -98,7 +98,7 @@ def test_tool_help(tool):
             [*runner, str(ROOT / "scripts" / tool), *sub, "--help"], capture_output=True, text=True, timeout=120,
             cwd=ROOT, env={"COLUMNS": "120", "PATH": "/usr/bin:/bin", "PYTHON": sys.executable},
         )  # fmt: skip
-        assert proc.returncode == 0, proc.stderr
+        assert proc.returncode == 0 and not proc.stderr, proc.stderr  # e.g. a backquote run by a heredoc
         found, entries = problems(proc.stdout)
         assert any(spec.startswith("-h, --help") for spec, _ in entries), proc.stdout
         assert not found, f"{tool} {' '.join(sub)}:\n" + "\n".join(found)

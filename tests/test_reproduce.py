@@ -63,8 +63,8 @@ def test_table1_and_figure1_pass_each_config_to_its_own_folder(tmp_path):
     for lr in ("1e-5", "3e-4"):
         mine = [ln for ln in lines if f"{out}/lr_{lr} " in ln]
         assert len(mine) == 3
-        # the experiment's args, then the budget (warm-up scaled to 10%), then the user's, which win
-        assert all(ln.endswith(f"--learning-rate {lr} --num-iterations 20 --lr-warmup-iterations 2 --num-envs 2")
+        # the experiment's args, then the budget, then the user's, which win
+        assert all(ln.endswith(f"--learning-rate {lr} --num-iterations 20 --num-envs 2")
                    for ln in mine)  # fmt: skip
     stdout, lines, _, _ = dry_run("reproduce_figure1.sh", "--ks", "2 8", "--envs", "walker-walk", "--seeds", "1",
                                   tmp_path=tmp_path)  # fmt: skip
