@@ -1,8 +1,8 @@
 """ESPO, Early Stopping Policy Optimization (Sun et al. 2022, "You May Not Need Ratio Clipping in PPO").
 
-Loss: the unclipped surrogate L = -sum r A / N (`espo_loss`, line 148). Before each of at most --update-epochs
+Loss: the unclipped surrogate L = -sum r A / N (`espo_loss`, line 151). Before each of at most --update-epochs
 full-batch steps, the ratio deviation mean |r - 1| over the batch is measured; once it exceeds --delta, the epochs
-stop (line 203): after that step, as the authors' code (`--stop-check after-step`), or before it, keeping the
+stop (line 209): after that step, as the authors' code (`--stop-check after-step`), or before it, keeping the
 parameters that crossed delta (`--stop-check before-step`). Table 5: delta 0.25, lr 2e-4, 8 epochs, grad-norm 1.9.
 
 Differs from ppo_baseline.py in: that loss and stopping rule (--target-kl stays, off by default). Choice: the
@@ -73,6 +73,9 @@ class Args:
     """experiment name, part of the default run name (as CleanRL: tells variants of a script apart)"""
     run_name: str | None = None
     """run folder name (None: {env}__{exp_name}__{seed}__{unix time})"""
+    capture_video: bool = False
+    """record env 0's training episodes of iterations 1, 2, 9, 28, 65, ... (cubes, as CleanRL) to videos/ of the
+    run folder (needs imageio-ffmpeg; CPU rendering measured ~50 ms a frame: ~1 min per 1000-step episode)"""
     save_model: bool = False
     """save policy, value and observation statistics to model.pt at the end"""
     eval_episodes: int = 0
@@ -153,7 +156,7 @@ def espo_loss(ratio, advantages, loss_denom):
 def main(args):
     check_args(args)
     common.seed_everything(args.seed, args.threads, args.torch_deterministic)
-    envs = common.make_vec_env(args.env_id, args.num_envs)
+    envs = common.make_vec_env(args.env_id, args.num_envs, render_first=args.capture_video)
     envs.reset(seed=args.seed)  # seeds env i with seed + i; later resets continue each env's RNG
     max_steps = common.episode_limit(envs)
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
@@ -172,7 +175,10 @@ def main(args):
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
             start = time.perf_counter()
-            episodes = common.collect_episodes(envs, obs_rms, agent, max_steps)
+            frames = [] if args.capture_video and common.video_due(iteration) else None  # env 0's episode
+            episodes = common.collect_episodes(envs, obs_rms, agent, max_steps, frames)
+            if frames:
+                run.save_video(frames, envs.envs[0].metadata["render_fps"], iteration)
             global_step += int(episodes.lengths.sum())
             rollout_s = time.perf_counter() - start
 

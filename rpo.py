@@ -1,6 +1,6 @@
 """RPO, Reflective Policy Optimization (Gan et al. 2024, ICML; not CleanRL's Robust Policy Optimization).
 
-Loss (`rpo_loss`, line 154): with the PPO-clip term L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on
+Loss (`rpo_loss`, line 157): with the PPO-clip term L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on
 consecutive steps (t, t+1) of one episode, the reflective term L1_t = min(r_t r_{t+1} A_{t+1}, clip(r_t, 1-eps,
 1+eps) clip(r_{t+1}, 1-eps1, 1+eps1) A_{t+1}), L = -sum_j [mean_t L0_t + beta mean_(t,t+1) L1_t]: each trajectory
 j's means, summed over the trajectories, as the paper's authors' code (`--loss-scale sample`: -[mean L0 + beta
@@ -79,6 +79,9 @@ class Args:
     """experiment name, part of the default run name (as CleanRL: tells variants of a script apart)"""
     run_name: str | None = None
     """run folder name (None: {env}__{exp_name}__{seed}__{unix time})"""
+    capture_video: bool = False
+    """record env 0's training episodes of iterations 1, 2, 9, 28, 65, ... (cubes, as CleanRL) to videos/ of the
+    run folder (needs imageio-ffmpeg; CPU rendering measured ~50 ms a frame: ~1 min per 1000-step episode)"""
     save_model: bool = False
     """save policy, value and observation statistics to model.pt at the end"""
     eval_episodes: int = 0
@@ -172,7 +175,7 @@ def rpo_loss(ratio, advantages, traj, num_traj, clip_coef, clip_coef1, beta, los
 def main(args):
     check_args(args)
     common.seed_everything(args.seed, args.threads, args.torch_deterministic)
-    envs = common.make_vec_env(args.env_id, args.num_envs)
+    envs = common.make_vec_env(args.env_id, args.num_envs, render_first=args.capture_video)
     envs.reset(seed=args.seed)  # seeds env i with seed + i; later resets continue each env's RNG
     max_steps = common.episode_limit(envs)
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
@@ -191,7 +194,10 @@ def main(args):
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
             start = time.perf_counter()
-            episodes = common.collect_episodes(envs, obs_rms, agent, max_steps)
+            frames = [] if args.capture_video and common.video_due(iteration) else None  # env 0's episode
+            episodes = common.collect_episodes(envs, obs_rms, agent, max_steps, frames)
+            if frames:
+                run.save_video(frames, envs.envs[0].metadata["render_fps"], iteration)
             global_step += int(episodes.lengths.sum())
             rollout_s = time.perf_counter() - start
 

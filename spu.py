@@ -76,6 +76,9 @@ class Args:
     """experiment name, part of the default run name (as CleanRL: tells variants of a script apart)"""
     run_name: str | None = None
     """run folder name (None: {env}__{exp_name}__{seed}__{unix time})"""
+    capture_video: bool = False
+    """record env 0's training episodes of iterations 1, 2, 9, 28, 65, ... (cubes, as CleanRL) to videos/ of the
+    run folder (needs imageio-ffmpeg; CPU rendering measured ~50 ms a frame: ~1 min per 1000-step episode)"""
     save_model: bool = False
     """save policy, value and observation statistics to model.pt at the end"""
     eval_episodes: int = 0
@@ -169,7 +172,7 @@ def spu_kl(logratio, b, newmean, newstd, kl_estimate):
 def main(args):
     check_args(args)
     common.seed_everything(args.seed, args.threads, args.torch_deterministic)
-    envs = common.make_vec_env(args.env_id, args.num_envs)
+    envs = common.make_vec_env(args.env_id, args.num_envs, render_first=args.capture_video)
     envs.reset(seed=args.seed)  # seeds env i with seed + i; later resets continue each env's RNG
     max_steps = common.episode_limit(envs)
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
@@ -188,7 +191,10 @@ def main(args):
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
             start = time.perf_counter()
-            episodes = common.collect_episodes(envs, obs_rms, agent, max_steps)
+            frames = [] if args.capture_video and common.video_due(iteration) else None  # env 0's episode
+            episodes = common.collect_episodes(envs, obs_rms, agent, max_steps, frames)
+            if frames:
+                run.save_video(frames, envs.envs[0].metadata["render_fps"], iteration)
             global_step += int(episodes.lengths.sum())
             rollout_s = time.perf_counter() - start
 

@@ -22,6 +22,7 @@ from common.run import (
     require,
     save_and_evaluate,
     seed_everything,
+    video_due,
     warmup_lr,
 )
 from common.trajkl import StopReport, kl_early_stopping, scaling_delta, traj_kl
@@ -31,6 +32,6 @@ __all__ = [
     "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_kl", "gaussian_logprob",
     "normalize_advantages", "numpy_actor",
     "RunLogger", "check_common_args", "clip_stats", "check_finite", "grad_step", "load_agent", "require",
-    "save_and_evaluate", "seed_everything", "warmup_lr",
+    "save_and_evaluate", "seed_everything", "video_due", "warmup_lr",
     "StopReport", "kl_early_stopping", "scaling_delta", "traj_kl",
 ]  # fmt: skip

@@ -114,10 +114,12 @@ def make_env(env_id, render_mode=None):
     return gym.make(name, render_mode=render_mode)
 
 
-def make_vec_env(env_id, num_envs):
+def make_vec_env(env_id, num_envs, render_first=False):
     """N copies of the env in one process. SyncVectorEnv: on 2 cores it was 2-3x faster than
-    AsyncVectorEnv for 16 DMC envs (one env step costs ~60 us, far less than inter-process traffic)."""
-    envs = gym.vector.SyncVectorEnv([lambda: make_env(env_id) for _ in range(num_envs)])
+    AsyncVectorEnv for 16 DMC envs (one env step costs ~60 us, far less than inter-process traffic).
+    render_first: env 0 renders rgb_array frames (for --capture-video)."""
+    modes = ["rgb_array" if render_first else None] + [None] * (num_envs - 1)
+    envs = gym.vector.SyncVectorEnv([lambda m=m: make_env(env_id, m) for m in modes])
     assert isinstance(envs.single_action_space, gym.spaces.Box), "continuous actions only"
     return envs
 

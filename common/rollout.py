@@ -59,7 +59,7 @@ def numpy_actor(actor_mean, actor_logstd):
     return act
 
 
-def collect_episodes(envs, obs_rms, agent, max_steps):
+def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
     """Run each of the N envs for exactly one complete episode with actions from the agent's policy.
 
     agent: the scripts' Agent (`actor_mean`, `actor_logstd`, and `policy(obs) -> (mean, std)` in torch).
@@ -70,6 +70,8 @@ def collect_episodes(envs, obs_rms, agent, max_steps):
     Gymnasium's vector env autoresets an env on the step after its episode ends; from an env's first
     `done` on, its steps are padding (mask 0) and never join its trajectory. The normaliser is updated
     with live envs' observations only. All envs are reset at the start, so one call = one batch.
+    With a list `frames`, env 0's episode is appended to it as rendered images (the reset, then one per step);
+    rendering changes no state, so the batch is the same with or without it.
     """
     act = numpy_actor(agent.actor_mean, agent.actor_logstd)
     rng = np.random.default_rng(int(torch.randint(2**62, ()).item()))
@@ -84,6 +86,8 @@ def collect_episodes(envs, obs_rms, agent, max_steps):
     final_obs = np.zeros((n, obs_dim), dtype=np.float32)
 
     raw, _ = envs.reset()
+    if frames is not None:
+        frames.append(envs.envs[0].render())
     obs_rms.update(raw)
     next_obs = obs_rms.normalize(raw)
     t = 0
@@ -94,6 +98,8 @@ def collect_episodes(envs, obs_rms, agent, max_steps):
         action = mean + std * rng.standard_normal(mean.shape, dtype=np.float32)
         obs[t], actions[t] = next_obs, action
         raw, reward, term, trunc, _ = envs.step(np.clip(action, low, high))
+        if frames is not None and alive[0]:
+            frames.append(envs.envs[0].render())
         rewards[t] = reward * alive
         lengths += alive
         obs_rms.update(raw if alive.all() else raw[alive])

@@ -45,6 +45,11 @@ def check_common_args(args):
     )
     require(args.adam_eps > 0, f"--adam-eps must be > 0, got {args.adam_eps}")
     require(args.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+    if args.capture_video:
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            require(False, '--capture-video needs imageio-ffmpeg: pip install -e ".[video]"')
     require(args.threads >= 1, f"--threads must be >= 1, got {args.threads}")
     for name in ("policy_hidden_sizes", "value_hidden_sizes"):
         sizes = getattr(args, name)
@@ -78,6 +83,13 @@ def grad_step(optimizer, loss, max_grad_norm):
     norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm if max_grad_norm > 0 else float("inf"))
     optimizer.step()
     return norm.item()
+
+
+def video_due(iteration):
+    """--capture-video records env 0's episode of iterations 1, 2, 9, 28, 65, ... (episode e = iteration - 1 a
+    cube below 1000, then every 1000th), as CleanRL's RecordVideo default (capped cubic schedule)."""
+    e = iteration - 1
+    return round(e ** (1 / 3)) ** 3 == e if e < 1000 else e % 1000 == 0
 
 
 def clip_stats(grad_norms, max_grad_norm):
@@ -255,6 +267,18 @@ class RunLogger:
             f"K {row['policy_steps']}  KL {row['kl_traj']:.3g}  SPS {row['sps']:.0f}  "
             f"elapsed {_hms(elapsed)}  ETA {_hms(elapsed * (self.total - done) / done)}"
         )
+
+    def save_video(self, frames, fps, iteration):
+        """--capture-video: frames of env 0's training episode to videos/iteration_NNNN.mp4; returns the path."""
+        from common.rollout import _video_writer
+
+        os.makedirs(os.path.join(self.dir, "videos"), exist_ok=True)
+        path = os.path.join(self.dir, "videos", f"iteration_{iteration:04d}.mp4")
+        with _video_writer(f"{path}.tmp.mp4", fps) as writer:
+            for frame in frames:
+                writer.append_data(frame)
+        os.replace(f"{path}.tmp.mp4", path)
+        return path
 
     def save_checkpoint(self, state):
         """torch.save to model.pt atomically; returns the path."""
