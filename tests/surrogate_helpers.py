@@ -1,4 +1,5 @@
-"""Shared by the tests of the surrogate-loss baselines (espo, spo, rpo, alphappo): a tiny Gaussian policy."""
+"""Shared by the tests of the surrogate-loss baselines (espo, spo, rpo, alphappo): a tiny Gaussian policy, and a
+padded rollout of unequal episodes."""
 
 import torch
 
@@ -22,3 +23,16 @@ def policy_batch(m=64, obs_dim=3, act_dim=2, seed=0):
         return torch.distributions.Normal(mean, std).log_prob(actions).sum(-1)
 
     return [w, b, log_std], logprob, advantages
+
+
+def padded_episodes(mask):
+    """common.Episodes of zeros (1-d obs and actions) with this (T, N) mask: for flattening per-step tensors."""
+    import common
+
+    t_max, n = mask.shape
+    return common.Episodes(
+        obs=torch.zeros(t_max, n, 1), actions=torch.zeros(t_max, n, 1), logprobs=torch.zeros(t_max, n),
+        means=torch.zeros(t_max, n, 1), stds=torch.ones(t_max, n, 1), rewards=torch.zeros(t_max, n), mask=mask,
+        lengths=mask.sum(0).long(), terminated=torch.zeros(n, dtype=torch.bool), final_obs=torch.zeros(n, 1),
+        returns=torch.zeros(n),
+    )  # fmt: skip

@@ -8,6 +8,7 @@ import sys
 import pytest
 import torch
 from conftest import ROOT, read_json, read_metrics, run_script
+from surrogate_helpers import padded_episodes
 
 sys.path.insert(0, str(ROOT))
 import alphappo  # noqa: E402
@@ -32,12 +33,7 @@ def padded_batch(seed=0):
     mask = (torch.arange(t_max)[:, None] < lengths[None]).float()
     logratio = (0.3 * torch.randn(t_max, n, generator=g, dtype=torch.float64)).masked_fill(mask == 0, 7.0)
     adv = torch.randn(t_max, n, generator=g, dtype=torch.float64).masked_fill(mask == 0, 1e3)
-    episodes = common.Episodes(
-        obs=torch.zeros(t_max, n, 1), actions=torch.zeros(t_max, n, 1), logprobs=torch.zeros(t_max, n),
-        means=torch.zeros(t_max, n, 1), stds=torch.ones(t_max, n, 1), rewards=torch.zeros(t_max, n), mask=mask,
-        lengths=lengths, terminated=torch.zeros(n, dtype=torch.bool), final_obs=torch.zeros(n, 1),
-        returns=torch.zeros(n),
-    )  # fmt: skip
+    episodes = padded_episodes(mask)
     return common.flatten(episodes, advantages=adv, logratio=logratio), logratio, adv
 
 

@@ -5,7 +5,7 @@ import sys
 import pytest
 import torch
 from conftest import ROOT
-from surrogate_helpers import policy_batch
+from surrogate_helpers import padded_episodes, policy_batch
 
 sys.path.insert(0, str(ROOT))
 import common  # noqa: E402
@@ -63,12 +63,7 @@ def test_pairs_from_a_padded_rollout():
     logratio = 0.3 * torch.randn(t_max, n, generator=g)
     adv = torch.randn(t_max, n, generator=g)
     logratio[mask == 0], adv[mask == 0] = 5.0, 100.0  # padding values that would dominate any pair using them
-    episodes = common.Episodes(
-        obs=torch.zeros(t_max, n, 1), actions=torch.zeros(t_max, n, 1), logprobs=torch.zeros(t_max, n),
-        means=torch.zeros(t_max, n, 1), stds=torch.ones(t_max, n, 1), rewards=torch.zeros(t_max, n), mask=mask,
-        lengths=lengths, terminated=torch.zeros(n, dtype=torch.bool), final_obs=torch.zeros(n, 1),
-        returns=torch.zeros(n),
-    )  # fmt: skip
+    episodes = padded_episodes(mask)
     b = common.flatten(episodes, advantages=adv, logratio=logratio)
     eps, eps1, beta = 0.2, 0.1, 0.5
     loss = rpo.rpo_loss(b["logratio"].exp(), b["advantages"], b["traj"], n, eps, eps1, beta, "sample").item()
