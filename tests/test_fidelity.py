@@ -137,12 +137,13 @@ CLIPPED = {"ppo_baseline.py": 1.0, "espo.py": 1.9, "spo.py": 1.5, "rpo.py": 1.85
 def test_table5_clip_binds_on_a_real_first_batch(script, runs_dir):
     """At the defaults (cheetah-run, N = 16 episodes of 1000 steps) the first update's policy gradient, before
     clipping, is above Table 5's max-grad-norm on every step, as in the authors' code. RPO's loss (each
-    trajectory's mean, summed) is 1000/16 times smaller per sample than the others: its clip binds less."""
+    trajectory's mean, summed) is 1000/16 times smaller per sample than the others: its clip binds on some steps."""
     run_script(script, "--num-iterations", "1", "--quiet", "--output-dir", runs_dir, "--run-name", "r")
     (row,) = read_metrics(runs_dir / "r")
     assert read_json(runs_dir / "r" / "config.json")["args"]["max_grad_norm"] == CLIPPED[script]
-    if script == "rpo.py":
-        assert 0 < float(row["grad_norm"]) < 100 * CLIPPED[script], row
+    if script == "rpo.py":  # measured: median norm 1.51, clipped on 1 step in 3 (seed 1); the other scales give
+        # 0.17 (sample mean) or hundreds (each trajectory's sum, averaged)
+        assert 0.5 < float(row["grad_norm"]) < 10 and float(row["grad_clip_frac"]) > 0, row
     else:
         assert float(row["grad_norm"]) > CLIPPED[script] and float(row["grad_clip_frac"]) == 1.0, row
 
