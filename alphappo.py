@@ -1,6 +1,6 @@
 """AlphaPPO (Xu et al. 2023): PPO's surrogate regularised by an alpha-divergence to the old policy, unclipped.
 
-Loss: L = sum[(1 - beta)(-r A) + beta D_alpha(r)] / N (`alphappo_loss`, line 153); alpha 2.5, beta 0.45, lr 1e-4,
+Loss: L = sum[(1 - beta)(-r A) + beta D_alpha(r)] / N (`alphappo_loss`, line 162); alpha 2.5, beta 0.45, lr 1e-4,
 13 epochs, grad-norm 0.1 (Table 5). D_alpha(r) = (r^(1-alpha) - 1) / (alpha (alpha - 1)) with the limits -log r
 (alpha = 1) and r log r (alpha = 0), r clamped to [1e-8, 1e8]: the authors' code, on which Table 5 was tuned
 (`--divergence authors`). `--divergence centred` adds (r - 1) / alpha: mean 0 and expected gradient 0 under
@@ -72,7 +72,16 @@ class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """experiment name, part of the default run name (as CleanRL: tells variants of a script apart)"""
     run_name: str | None = None
-    """run folder name (None: {env}__{exp_name}__{seed}__{unix time})"""
+    """run folder name, one folder inside --output-dir (None: {env}__{exp_name}__{seed}__{unix time}_{random hex})"""
+    resume: bool = False
+    """continue the run in OUTPUT_DIR/RUN_NAME from its checkpoint.pt as if it had never stopped (needs --run-name and
+    the same flags, budget included; the same --threads for bit-identical numbers)"""
+    overwrite: bool = False
+    """replace the run in OUTPUT_DIR/RUN_NAME, removing its outputs first (a folder that holds a run is refused
+    without this or --resume)"""
+    checkpoint_every: int = 10
+    """write checkpoint.pt (all that --resume needs) every this many iterations, and at a SIGTERM or Ctrl-C (0: only
+    then); a completed run deletes it"""
     capture_video: bool = False
     """record env 0's training episodes of iterations 1, 2, 9, 28, 65, ... (cubes, as CleanRL) to videos/ of the
     run folder (needs imageio-ffmpeg; CPU rendering measured ~50 ms a frame: ~1 min per 1000-step episode)"""
@@ -185,9 +194,10 @@ def main(args):
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
     policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
     value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
-    global_step = 0
+    state = dict(agent=agent, policy_optimizer=policy_optimizer, value_optimizer=value_optimizer, obs_rms=obs_rms)
 
-    with common.RunLogger(args, __file__) as run:
+    with common.RunLogger(args, __file__, state, envs) as run:  # --resume: loads the checkpoint into state and envs
+        global_step = run.env_steps  # 0, or the checkpoint's
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
             value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only

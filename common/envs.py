@@ -124,6 +124,39 @@ def make_vec_env(env_id, num_envs, render_first=False):
     return envs
 
 
+def plain_random_state(state):
+    """A numpy RandomState's get_state() as plain Python values (a checkpoint then loads with weights_only=True)."""
+    name, keys, pos, has_gauss, cached = state
+    return [name, keys.tolist(), int(pos), int(has_gauss), float(cached)]
+
+
+def random_state_from_plain(plain):
+    name, keys, pos, has_gauss, cached = plain
+    return (name, np.array(keys, dtype=np.uint32), pos, has_gauss, cached)
+
+
+def get_env_rng_states(envs):
+    """Each env's RNG state: what its next resets draw (the rollout resets every env at its start, so at the
+    end of an iteration this, and no physics state, is all an env carries into the next one)."""
+    states = []
+    for env in envs.envs:
+        env = env.unwrapped
+        if isinstance(env, DMCEnv):
+            states.append(plain_random_state(env._env.task.random.get_state()))
+        else:
+            states.append(env.np_random.bit_generator.state)
+    return states
+
+
+def set_env_rng_states(envs, states):
+    for env, state in zip(envs.envs, states, strict=True):
+        env = env.unwrapped
+        if isinstance(env, DMCEnv):
+            env._env.task.random.set_state(random_state_from_plain(state))
+        else:
+            env.np_random.bit_generator.state = state
+
+
 def episode_limit(envs):
     """Maximum steps of one episode of the vector env's task."""
     env = envs.envs[0].unwrapped

@@ -1,13 +1,19 @@
 """Argument checks, seeding, and the run folder every script writes (config.json, metrics.csv,
-TensorBoard, result.json, checkpoint), kept readable when a run crashes or is interrupted."""
+TensorBoard, result.json, model.pt, checkpoint.pt), kept readable when a run crashes or is interrupted,
+and resumable from its checkpoint bit for bit."""
 
+import copy
 import csv
 import dataclasses
+import glob
 import importlib.util
 import json
 import math
 import os
 import platform
+import random
+import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,7 +23,13 @@ from importlib import metadata
 import numpy as np
 import torch
 
-from common.envs import parse_env_id
+from common.envs import (
+    get_env_rng_states,
+    parse_env_id,
+    plain_random_state,
+    random_state_from_plain,
+    set_env_rng_states,
+)
 
 PACKAGES = ("torch", "gymnasium", "dm-control", "mujoco", "numpy", "tyro")
 
@@ -29,7 +41,13 @@ def require(ok, message):
 
 
 def check_common_args(args):
-    """Checks of the skeleton's arguments, shared by every script. Builds no env."""
+    """Checks of the skeleton's arguments, shared by every script. Builds no env (a Gymnasium id's action
+    space excepted: one env is made and closed to see it)."""
+    for field in dataclasses.fields(args):  # every float flag: inf and nan are never a meaningful setting
+        value = getattr(args, field.name)
+        finite = not isinstance(value, float) or math.isfinite(value)
+        require(finite, f"--{_flag(field.name)} must be finite, got {value}")
+    require(args.seed >= 0, f"--seed must be >= 0 (numpy seeds are unsigned), got {args.seed}")
     require(args.num_envs >= 1, f"--num-envs must be >= 1, got {args.num_envs}")
     require(args.num_iterations >= 1, f"--num-iterations must be >= 1, got {args.num_iterations}")
     require(args.total_timesteps >= 0, f"--total-timesteps must be >= 0 (0: off), got {args.total_timesteps}")
@@ -55,10 +73,81 @@ def check_common_args(args):
         sizes = getattr(args, name)
         require(all(h >= 1 for h in sizes), f"--{name.replace('_', '-')} must be positive, got {sizes}")
     require(not args.track or importlib.util.find_spec("wandb"), '--track needs wandb: pip install -e ".[wandb]"')
+    every = args.checkpoint_every
+    require(every >= 0, f"--checkpoint-every must be >= 0 (0: at a stop only), got {every}")
     try:
-        parse_env_id(args.env_id)
+        kind, name = parse_env_id(args.env_id)
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
+    check_run_folder(args)
+    if kind == "gym":
+        import gymnasium as gym
+
+        env = gym.make(name)
+        space = env.action_space
+        env.close()
+        require(isinstance(space, gym.spaces.Box), f"--env-id {args.env_id}: {space} actions, not continuous (Box)")
+
+
+def _flag(field):
+    return field.replace("_", "-")
+
+
+# A run folder holds a run when it has one of these; the sweeps' own files (run.log, .lock, exit_code) do not count.
+RUN_FILES = ("config.json", "metrics.csv", "result.json", "checkpoint.pt")
+# What --overwrite removes: everything a script writes into its run folder, nothing else.
+OUTPUTS = (*RUN_FILES, "eval.json", "model.pt", "checkpoint.json", "events.out.tfevents.*", "*.tmp", "videos", "wandb")
+# Flags a resumed run may change: they do not change a number of the run (the budget does, so it may not).
+RESUME_FREE = {"quiet", "resume", "overwrite", "checkpoint_every", "output_dir", "exp_name", "capture_video",
+               "save_model", "eval_episodes", "track", "wandb_project", "wandb_entity"}  # fmt: skip
+
+
+def holds_run(folder):
+    return any(os.path.exists(os.path.join(folder, name)) for name in RUN_FILES)
+
+
+def check_run_folder(args):
+    """--output-dir, --run-name, --resume and --overwrite: the run folder is one new folder inside --output-dir,
+    or the same run's (--resume: with a checkpoint of the same config), or replaced (--overwrite). Writes nothing."""
+    out = args.output_dir
+    require(not os.path.exists(out) or os.path.isdir(out), f"--output-dir {out!r} exists and is not a folder")
+    existing = os.path.abspath(out)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    require(os.access(existing, os.W_OK | os.X_OK), f"--output-dir {out!r}: {existing!r} is not writable")
+    name = args.run_name
+    if name is not None:
+        require(
+            name not in ("", ".", "..") and "/" not in name and os.sep not in name and name.isprintable(),
+            f"--run-name must be one folder name (no '/', not '.' or '..', no control characters), got {name!r}",
+        )
+    require(not (args.resume and args.overwrite), "--resume and --overwrite exclude each other")
+    if name is None:
+        require(not args.resume, "--resume needs --run-name: the folder of the run to continue")
+        return  # a default name is new by construction (RunLogger makes its folder exclusively)
+    folder = os.path.join(out, name)
+    if args.resume:
+        path = os.path.join(folder, "checkpoint.pt")
+        require(os.path.exists(path), f"--resume: no {path} (nothing to resume; --overwrite starts again)")
+        try:
+            saved = torch.load(path, weights_only=True)["args"]
+        except Exception as e:  # a checkpoint is only replaced whole, so this is a foreign or damaged file
+            raise SystemExit(f"error: --resume: {path} is not a readable checkpoint ({type(e).__name__})") from None
+        now = dataclasses.asdict(args)
+        differ = sorted(k for k in now.keys() | saved.keys() if k not in RESUME_FREE and now.get(k) != saved.get(k))
+        require(
+            not differ,
+            "--resume: the checkpoint's config differs in "
+            + ", ".join(
+                f"--{_flag(k)} (checkpoint: {saved.get(k, 'absent')!r}, now: {now.get(k, 'absent')!r})" for k in differ
+            ),
+        )
+    elif not args.overwrite:
+        require(
+            not holds_run(folder),
+            f"{folder} already holds a run: --resume to continue it (if it has a "
+            "checkpoint.pt), --overwrite to replace it, or another --run-name",
+        )
 
 
 def seed_everything(seed, threads, deterministic):
@@ -171,19 +260,41 @@ class RunLogger:
     TensorBoard scalars per iteration, result.json (atomic) at the end, also after a crash or Ctrl-C
     (then `completed: false` and the error). Use as a context manager around the training loop.
     Progress: a tqdm bar in a terminal; otherwise (a file, nohup, SLURM, sweeps) the run folder, a line per
-    iteration at most every PROGRESS_EVERY_S seconds (always the first and the last), and the final score."""
+    iteration at most every PROGRESS_EVERY_S seconds (always the first and the last), and the final score.
 
-    def __init__(self, args, script_file, extra_config=None):
+    Checkpoints: `state` names the objects whose state_dict() a resumed run needs (networks, optimisers, the
+    observation statistics) and `envs` the vector env. After each logged iteration their state, the RNGs of
+    torch, numpy, Python and of every env, and the rows so far are copied in memory; the copy is written to
+    checkpoint.pt (atomically) every --checkpoint-every iterations and when a SIGTERM or SIGINT stops the run.
+    --resume loads it back into `state` and `envs`, and the run continues as if it had never stopped: the
+    same rows, result and TensorBoard scalars (timing apart). A completed run deletes its checkpoint."""
+
+    def __init__(self, args, script_file, state=None, envs=None, extra_config=None):
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
         self.algo = os.path.splitext(os.path.basename(script_file))[0]
         self.env_name = parse_env_id(args.env_id)[1].replace("/", "_")
-        self.run_name = args.run_name or self.default_run_name(args)
-        self.dir = os.path.join(args.output_dir, self.run_name)
-        os.makedirs(self.dir, exist_ok=True)
-        self.args, self.rows, self.iteration, self.env_steps = args, [], 0, 0
-        self.start, self.result, self.eval_return = time.time(), None, None
+        self.args, self.state, self.envs = args, state or {}, envs
+        self.rows, self.iteration, self.env_steps, self.elapsed_before = [], 0, 0, 0.0
+        self.start, self.result, self.eval_return, self.snapshot, self.written = time.time(), None, None, None, 0
+        if args.run_name is None:
+            os.makedirs(args.output_dir, exist_ok=True)
+            while True:  # a new name until the folder is new: two runs never share a default-named folder
+                self.run_name = self.default_run_name(args)
+                self.dir = os.path.join(args.output_dir, self.run_name)
+                try:
+                    os.mkdir(self.dir)  # exclusive, also between processes
+                    break
+                except FileExistsError:
+                    continue
+        else:
+            self.run_name, self.dir = args.run_name, os.path.join(args.output_dir, args.run_name)
+            os.makedirs(self.dir, exist_ok=True)
+        self.checkpoint_path = os.path.join(self.dir, "checkpoint.pt")
+        if args.overwrite:
+            self.clear()
+        checkpoint = self.load_checkpoint() if args.resume else None
         config = {
             "algo": self.algo,
             "args": dataclasses.asdict(args),
@@ -193,20 +304,37 @@ class RunLogger:
             "git_commit": _git_commit(os.path.dirname(os.path.abspath(script_file))),
             "torch_threads": torch.get_num_threads(),
         }
+        if checkpoint is not None:  # the first attempt's config stays; each resume is added to it
+            first = config
+            if os.path.exists(os.path.join(self.dir, "config.json")):
+                with open(os.path.join(self.dir, "config.json")) as f:
+                    first = json.load(f)
+            resumes = [*first.get("resumes", []), {"at_iteration": self.iteration, **config}]
+            config = {**first, "resumes": resumes}
         _write_json(os.path.join(self.dir, "config.json"), config)
         if os.path.exists(os.path.join(self.dir, "result.json")):
             os.remove(os.path.join(self.dir, "result.json"))  # a stale result must not outlive a rerun
-        self._csv_file = open(os.path.join(self.dir, "metrics.csv"), "w", newline="")
         self._csv = None
-        self.tb = SummaryWriter(self.dir)
-        self.tb.add_text("config", f"```\n{json.dumps(config, indent=2)}\n```")
+        if checkpoint is not None:  # metrics.csv as it was at the checkpoint: rows logged after it are done again
+            with open(os.path.join(self.dir, "metrics.csv.tmp"), "w", newline="") as f:
+                self._write_rows(f, self.rows)
+            os.replace(os.path.join(self.dir, "metrics.csv.tmp"), os.path.join(self.dir, "metrics.csv"))
+        self._csv_file = open(os.path.join(self.dir, "metrics.csv"), "a" if checkpoint is not None else "w", newline="")
+        if self.rows:
+            self._csv = csv.DictWriter(self._csv_file, fieldnames=list(self.rows[0]))
+        # purge_step: TensorBoard drops the earlier attempt's scalars from the checkpoint's step on
+        self.tb = SummaryWriter(self.dir, purge_step=self.env_steps + 1 if checkpoint is not None else None)
+        if checkpoint is None:
+            self.tb.add_text("config", f"```\n{json.dumps(config, indent=2)}\n```")
         self.wandb = None
         if args.track:
             import wandb
 
+            resume = {"id": checkpoint["wandb_id"], "resume": "allow"} if checkpoint and checkpoint["wandb_id"] else {}
             self.wandb = wandb.init(
-                project=args.wandb_project, entity=args.wandb_entity, name=self.run_name, config=config, dir=self.dir
-            )
+                project=args.wandb_project, entity=args.wandb_entity, name=self.run_name, config=config, dir=self.dir,
+                **resume,
+            )  # fmt: skip
             self.wandb.define_metric("global_step")
             self.wandb.define_metric("*", step_metric="global_step")  # x-axis: env steps, as TensorBoard
         # SIGINT too: a process started with `&` from a script inherits SIGINT ignored, and Ctrl-C must still stop it
@@ -216,13 +344,79 @@ class RunLogger:
         self.lines, self.last_line = not args.quiet and not tty, -math.inf  # progress lines, not a bar
         self.by_steps = args.total_timesteps > 0  # which budget ends the run
         self.total = args.total_timesteps if self.by_steps else args.num_iterations
-        self.bar = tqdm(total=self.total, disable=args.quiet or not tty, desc=self.run_name, dynamic_ncols=True)
+        self.done_before = self.env_steps if self.by_steps else self.iteration
+        self.bar = tqdm(total=self.total, initial=self.done_before, disable=args.quiet or not tty, desc=self.run_name,
+                        dynamic_ncols=True)  # fmt: skip
+        resumed = f", resumed at iteration {self.iteration}" if checkpoint is not None else ""
         self._print(f"run folder {os.path.abspath(self.dir)}: {self.algo} on {args.env_id}, seed {args.seed}, "
-                    f"{self.total} {'env steps' if self.by_steps else 'iterations'}")  # fmt: skip
+                    f"{self.total} {'env steps' if self.by_steps else 'iterations'}{resumed}")  # fmt: skip
+
+    def clear(self):
+        """--overwrite: remove every file a script writes into the run folder (the sweeps' own files stay)."""
+        for pattern in OUTPUTS:
+            for path in glob.glob(os.path.join(glob.escape(self.dir), pattern)):
+                shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+
+    def capture(self):
+        """Everything a resumed run needs, as of the iteration just logged (copies: training goes on)."""
+        return {
+            "algo": self.algo,
+            "args": dataclasses.asdict(self.args),
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "rows": list(self.rows),
+            "wall_time_s": self.elapsed_before + time.time() - self.start,
+            "state": {name: copy.deepcopy(obj.state_dict()) for name, obj in self.state.items()},
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy": plain_random_state(np.random.get_state()),
+                "python": random.getstate(),
+            },  # fmt: skip
+            "envs": get_env_rng_states(self.envs) if self.envs is not None else None,
+            "wandb_id": getattr(self.wandb, "id", None),
+        }
+
+    def write_checkpoint(self):
+        """The latest snapshot to checkpoint.pt: a temporary file, fsync, rename (a kill while writing leaves the
+        previous checkpoint), then checkpoint.json (what sweep_status shows)."""
+        if self.snapshot is None or self.snapshot["iteration"] == self.written:
+            return
+        with open(f"{self.checkpoint_path}.tmp", "wb") as f:
+            torch.save(self.snapshot, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(f"{self.checkpoint_path}.tmp", self.checkpoint_path)
+        self.written = self.snapshot["iteration"]
+        info = {"iteration": self.written, "global_step": self.snapshot["env_steps"], "time": time.time()}
+        self.write_json("checkpoint.json", {**info, "num_iterations": self.args.num_iterations})
+
+    def load_checkpoint(self):
+        """--resume: checkpoint.pt back into the state objects, the RNGs, the envs and this logger."""
+        checkpoint = torch.load(self.checkpoint_path, weights_only=True)
+        if checkpoint["algo"] != self.algo:
+            raise SystemExit(f"error: --resume: the checkpoint is from {checkpoint['algo']}.py, not {self.algo}.py")
+        for name, obj in self.state.items():
+            obj.load_state_dict(checkpoint["state"][name])
+        torch.set_rng_state(checkpoint["rng"]["torch"])
+        np.random.set_state(random_state_from_plain(checkpoint["rng"]["numpy"]))
+        random.setstate(checkpoint["rng"]["python"])
+        if self.envs is not None:
+            set_env_rng_states(self.envs, checkpoint["envs"])
+        self.rows, self.iteration, self.env_steps = checkpoint["rows"], checkpoint["iteration"], checkpoint["env_steps"]
+        self.elapsed_before, self.snapshot, self.written = checkpoint["wall_time_s"], checkpoint, self.iteration
+        return checkpoint
+
+    @staticmethod
+    def _write_rows(f, rows):
+        if rows:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
 
     def default_run_name(self, args):
-        """The run folder's name when --run-name is not given (kept here, in one place)."""
-        return f"{self.env_name}__{args.exp_name}__{args.seed}__{int(time.time())}"
+        """A run folder's name when --run-name is not given (kept here, in one place): CleanRL's, with a random
+        suffix after the unix time, so that runs started in the same second (a shell loop with &) differ."""
+        return f"{self.env_name}__{args.exp_name}__{args.seed}__{int(time.time())}_{secrets.token_hex(3)}"
 
     def _print(self, line):
         if self.lines:
@@ -231,7 +425,6 @@ class RunLogger:
     def iterations(self, num_iterations):
         """1, 2, ..., num_iterations, remembered for error messages; with --total-timesteps, until the first
         logged batch that reaches it instead."""
-        self.iteration = 0
         while (self.env_steps < self.total) if self.by_steps else (self.iteration < num_iterations):
             self.iteration += 1
             yield self.iteration
@@ -252,10 +445,14 @@ class RunLogger:
             self.wandb.log({**scalars, "global_step": row["global_step"], "iteration": row["iteration"]})
         self.bar.set_postfix(ret=f"{row['return_mean']:.1f}", K=row["policy_steps"], refresh=False)
         self.bar.update(row["global_step"] - self.bar.n if self.by_steps else 1)
+        self.iteration = row["iteration"]
+        self.snapshot = self.capture()
+        if self.args.checkpoint_every and self.iteration % self.args.checkpoint_every == 0:
+            self.write_checkpoint()
         self._progress_line(row)
 
     def _progress_line(self, row):
-        now, elapsed = time.time(), time.time() - self.start
+        now, elapsed = time.time(), time.time() - self.start  # elapsed in this attempt
         done = row["global_step"] if self.by_steps else row["iteration"]
         last = done >= self.total
         if not self.lines or not (row["iteration"] == 1 or last or now - self.last_line >= PROGRESS_EVERY_S):
@@ -265,7 +462,8 @@ class RunLogger:
         self._print(
             f"iter {row['iteration']}/{total}  step {row['global_step']}  return {row['return_mean']:.1f}  "
             f"K {row['policy_steps']}  KL {row['kl_traj']:.3g}  SPS {row['sps']:.0f}  "
-            f"elapsed {_hms(elapsed)}  ETA {_hms(elapsed * (self.total - done) / done)}"
+            f"elapsed {_hms(self.elapsed_before + elapsed)}  "
+            f"ETA {_hms(elapsed * (self.total - done) / max(done - self.done_before, 1))}"
         )
 
     def save_video(self, frames, fps, iteration):
@@ -302,12 +500,15 @@ class RunLogger:
             "budget": f"--total-timesteps {self.total}" if self.by_steps else f"--num-iterations {self.total}",
             "iterations": len(self.rows),
             "env_steps": int(self.env_steps),
-            "wall_time_s": time.time() - self.start,
+            "wall_time_s": self.elapsed_before + time.time() - self.start,
             "eval_return_mean": self.eval_return,
             "error": error,
         }
         self.write_json("result.json", self.result)
         if completed:
+            for path in (self.checkpoint_path, os.path.join(self.dir, "checkpoint.json")):
+                if os.path.exists(path):
+                    os.remove(path)
             score = "none" if self.result["final_score"] is None else f"{self.result['final_score']:.2f}"
             evaluation = "" if self.eval_return is None else f", evaluation {self.eval_return:.2f} (eval.json)"
             self._print(f"done: final score {score} (mean return, last 15% of {len(self.rows)} iterations)"
@@ -331,6 +532,7 @@ class RunLogger:
             return False
         where = f"at iteration {self.iteration}"
         if issubclass(exc_type, KeyboardInterrupt):
+            self.write_checkpoint()  # the last completed iteration: --resume continues from it
             message = f"interrupted {where}" + (f" ({exc})" if str(exc) else "")
         else:
             message = f"{exc_type.__name__} {where}: {exc}"

@@ -86,10 +86,11 @@ def test_total_timesteps_ends_after_the_batch_that_reaches_it(tmp_path):
 def test_exp_name_in_the_default_run_name(tmp_path):
     with logger(tmp_path, seed=7, num_iterations=1, quiet=True) as run:
         pass
-    assert re.fullmatch(r"cartpole-balance__ppo_baseline__7__\d+", run.run_name)  # default: the script's name
+    default = r"cartpole-balance__ppo_baseline__7__\d+_[0-9a-f]{6}"  # exp_name's default: the script's name
+    assert re.fullmatch(default, run.run_name)
     with logger(tmp_path, seed=7, num_iterations=1, quiet=True, exp_name="lr1e-4") as run:
         pass
-    assert re.fullmatch(r"cartpole-balance__lr1e-4__7__\d+", run.run_name)
+    assert re.fullmatch(r"cartpole-balance__lr1e-4__7__\d+_[0-9a-f]{6}", run.run_name)
     assert os.path.isdir(run.dir) and read_json(os.path.join(run.dir, "config.json"))["args"]["exp_name"] == "lr1e-4"
 
 

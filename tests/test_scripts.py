@@ -38,7 +38,8 @@ def test_default_run_name(runs_dir):
     run_script("ppo_baseline.py", *TINY, "--num-iterations", "1", "--output-dir", runs_dir, "--seed", "7")
     (run,) = runs_dir.iterdir()
     env, algo, seed, stamp = run.name.split("__")
-    assert (env, algo, seed) == ("cartpole-balance", "ppo_baseline", "7") and stamp.isdigit()
+    unix_time, suffix = stamp.split("_")
+    assert (env, algo, seed) == ("cartpole-balance", "ppo_baseline", "7") and unix_time.isdigit() and len(suffix) == 6
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -65,6 +66,16 @@ BAD_ARGS = [
     ("ppo_baseline.py", ["--update-epochs", "0"], "--update-epochs"),
     ("ppo_baseline.py", ["--target-kl", "-1"], "--target-kl"),
     ("ppo_baseline.py", ["--num-envs", "-2"], "--num-envs"),
+    ("ppo_baseline.py", ["--seed", "-1"], "--seed"),
+    ("ppo_baseline.py", ["--learning-rate", "inf"], "--learning-rate must be finite"),
+    ("spo.py", ["--clip-coef", "nan"], "--clip-coef must be finite"),
+    ("ppo_trajkl.py", ["--c0", "inf"], "--c0 must be finite"),
+    ("ppo_baseline.py", ["--env-id", "CartPole-v1"], "--env-id CartPole-v1: Discrete(2) actions"),
+    ("ppo_baseline.py", ["--run-name", "../x"], "--run-name must be one folder name"),
+    ("ppo_baseline.py", ["--run-name", "a/b"], "--run-name must be one folder name"),
+    ("ppo_baseline.py", ["--run-name", "/tmp/abs"], "--run-name must be one folder name"),
+    ("ppo_baseline.py", ["--run-name", ".."], "--run-name must be one folder name"),
+    ("ppo_baseline.py", ["--checkpoint-every", "-1"], "--checkpoint-every"),
 ]
 
 
