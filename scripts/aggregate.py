@@ -41,7 +41,6 @@ in the IQM.
 
 import argparse
 import csv
-import json
 import math
 import os
 import re
@@ -51,12 +50,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# The paper's 13 tasks (common.PAPER_TASKS; repeated so that this tool runs without torch or dm_control)
-PAPER_TASKS = (
-    "ball_in_cup-catch", "cartpole-balance", "cartpole-balance_sparse", "cheetah-run", "dog-walk", "finger-spin",
-    "fish-upright", "quadruped-fetch", "quadruped-walk", "reacher-easy", "reacher-hard", "walker-stand",
-    "walker-walk",
-)  # fmt: skip
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import sweep_state  # noqa: E402  (env names and the paper's tasks: one spelling for every tool in scripts/)
+
+# The paper's 13 tasks (common.PAPER_TASKS, read from its source so that this tool runs without torch)
+PAPER_TASKS = tuple(sweep_state.paper_tasks())
 # Column order of the tables: the paper's method first, then the baselines in the paper's Table 2 order
 ALGO_ORDER = ("ppo_trajkl", "ppo_baseline", "alphappo", "espo", "rpo", "spo", "spu", "trpo", "tr_ppo_rb")
 # The paper's Table 2 (mean, std over 10 seeds) for the five tasks of its text's excerpt; PPO is ppo_trajkl
@@ -102,11 +100,7 @@ class Run:
         return self.result.get("final_score")
 
 
-def env_name(env_id):
-    """`dm_control/cheetah-run-v0` -> `cheetah-run` (as run names spell it); other ids unchanged."""
-    if env_id.startswith("dm_control/"):
-        env_id = env_id[len("dm_control/") :].removesuffix("-v0")
-    return env_id.replace("/", "_")
+env_name = sweep_state.env_name  # `dm_control/cheetah-run-v0` -> `cheetah-run`, as run names spell it
 
 
 def is_dmc(env):
@@ -117,11 +111,6 @@ def is_dmc(env):
 def normalise(env, score):
     """The paper's normalised score: DMC return / 1000; None where no normaliser is known."""
     return score / DMC_MAX_RETURN if is_dmc(env) else None
-
-
-def _read_json(path):
-    with open(path) as f:
-        return json.load(f)
 
 
 def find_run_folders(root, skip=()):
@@ -143,20 +132,19 @@ def find_run_folders(root, skip=()):
 def read_run(path):
     """A Run with its status: `completed`, or the reason it is left out."""
     run = Run(path=path)
-    try:
-        config = _read_json(os.path.join(path, "config.json"))
+    # Unreadable, not JSON, or JSON but not an object: the run is left out with that reason, never a crash.
+    config, problem = sweep_state.read_json_object(os.path.join(path, "config.json"))
+    if problem:
+        run.status = problem
+    elif config is not None:
         run.algo, run.args = config.get("algo", "?"), config.get("args", {})
-    except FileNotFoundError:
-        config = None
-    except (OSError, ValueError) as e:
-        config, run.status = None, f"unreadable config.json ({e})"
-    try:
-        run.result = _read_json(os.path.join(path, "result.json"))
-    except FileNotFoundError:
-        if run.ok:
-            run.status = "no result.json (still running, or killed before it could write one)"
-    except (OSError, ValueError) as e:
-        run.status = f"unreadable result.json ({e})"
+        if not isinstance(run.args, dict):
+            run.args, run.status = {}, "config.json's args is not a JSON object"
+    result, problem = sweep_state.read_json_object(os.path.join(path, "result.json"))
+    if result is not None:
+        run.result = result
+    elif run.ok:
+        run.status = problem or "no result.json (still running, or killed before it could write one)"
     if config is None and run.ok:
         run.status = "no config.json"
     run.algo = run.result.get("algo", run.algo)

@@ -78,18 +78,11 @@ check_common() {
     count_seeds >/dev/null
 }
 
-# count_seeds: how many seeds --seeds names (as scripts/sweep_state.py parses it).
+# count_seeds: how many seeds --seeds names (scripts/sweep_state.py parses them, for every tool).
 count_seeds() {
-    local s="${SEEDS//,/ }"
-    if [[ "$s" =~ ^[[:space:]]*([0-9]+)[[:space:]]*$ ]]; then
-        echo "${BASH_REMATCH[1]}"
-    elif [[ "$s" =~ ^[[:space:]]*([0-9]+)[[:space:]]*-[[:space:]]*([0-9]+)[[:space:]]*$ ]]; then
-        echo $((10#${BASH_REMATCH[2]} - 10#${BASH_REMATCH[1]} + 1))
-    elif [[ "$s" =~ ^[[:space:]0-9]+$ ]]; then
-        wc -w <<<"$s" | tr -d ' '
-    else
-        die "--seeds '$SEEDS': expected a count (10), a range (0-9) or a list (\"1 2 3\")"
-    fi
+    local seeds
+    seeds="$("$PY" "$HERE/sweep_state.py" seeds "$SEEDS")" || exit 2
+    wc -l <<<"$seeds" | tr -d ' '
 }
 
 count_envs() { [[ "$ENVS" == paper ]] && echo 13 || wc -w <<<"${ENVS//,/ }" | tr -d ' '; }

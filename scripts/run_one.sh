@@ -15,10 +15,13 @@ Runs  python ALGO.py --env-id ENV --seed SEED --output-dir OUTPUT_DIR --run-name
 with OMP_NUM_THREADS=1, stdout and stderr appended to OUTPUT_DIR/ENV__ALGO__SEED/run.log.
 
 - Skips the run (exit 0) when that folder's result.json says completed: true.
+- Continues an unfinished run from its checkpoint (adds --resume) when the folder has checkpoint.pt;
+  redoes it from the start (adds --overwrite, which clears the previous attempt's files) otherwise.
 - Holds OUTPUT_DIR/ENV__ALGO__SEED/.lock while it runs; if another attempt holds it, exits 75 at once.
 - Writes the attempt's exit status to exit_code in the run folder; SIGTERM or SIGINT stops the run as
-  Ctrl-C would (result.json then says completed: false).
-- EXTRA ARGS go after the defaults, so they can override them (e.g. --threads 4).
+  Ctrl-C would (the script checkpoints, result.json says completed: false; the next attempt resumes).
+- EXTRA ARGS go after the defaults, so they can override them (e.g. --threads 4); those it sets itself
+  (--seed, --env-id, --output-dir, --run-name, --resume, --overwrite, in any spelling) are refused.
 - Python: \$PYTHON if set, else \`python\` on PATH.
 
   -h, --help   this text
@@ -39,9 +42,9 @@ script="$ROOT/$algo.py"
 [[ "$seed" =~ ^[0-9]+$ ]] || die "SEED must be a non-negative integer, got '$seed'"
 [[ -n "$env_id" ]] || die "ENV is empty"
 
-env_part="$env_id"
-if [[ "$env_part" == dm_control/* ]]; then env_part="${env_part#dm_control/}"; env_part="${env_part%-v0}"; fi
-name="${env_part//\//_}__${algo}__${seed}"  # as common.run.RunLogger and scripts/sweep_state.py spell it
+# An extra --seed or --env-id would silently override the run's own (and the folder's name): refused.
+"$PY" "$HERE/sweep_state.py" extra-args run_one.sh "$@" || die "the arguments for the run hold flags run_one.sh sets"
+name="$("$PY" "$HERE/sweep_state.py" name "$algo" "$env_id" "$seed")" || exit 2  # one spelling, sweep_state.py's
 mkdir -p "$output_dir"
 output_dir="$(cd "$output_dir" && pwd)"
 run_dir="$output_dir/$name"
@@ -54,10 +57,15 @@ if ! flock -w 10 9; then
     echo "busy $name (another attempt holds $run_dir/.lock)"
     exit 75
 fi
-if "$PY" "$HERE/sweep_state.py" check "$run_dir" >/dev/null; then
-    echo "skip $name (already completed)"
-    exit 0
-fi
+# What the folder holds decides the attempt: the script refuses a folder with a run in it unless told to
+# continue it (--resume, from its checkpoint) or to clear it (--overwrite).
+next="$("$PY" "$HERE/sweep_state.py" next "$run_dir")"
+mode=() note="" detail="${next#*$'\t'}"
+case "${next%%$'\t'*}" in
+    skip) echo "skip $name (already completed)"; exit 0 ;;
+    resume) mode=(--resume); note=" (${detail%%;*})" ;;  # (resumable at iteration I/N)
+    overwrite) mode=(--overwrite) ;;
+esac
 
 # From here on a SIGTERM, SIGINT or SIGHUP stops the run as Ctrl-C would: python gets one SIGINT (its
 # KeyboardInterrupt writes result.json with completed: false). The trap is set before python starts, so
@@ -69,14 +77,15 @@ forward() {
 }
 trap forward INT TERM HUP
 
-# A new attempt of an unfinished run: drop what would mix with it (old TensorBoard curves, old status).
-rm -f "$run_dir/exit_code" "$run_dir"/events.out.tfevents.*
+# The previous attempt's status would describe this one. Its TensorBoard curves stay: a resumed run
+# continues them, and --overwrite (the script's) clears them with the rest.
+rm -f "$run_dir/exit_code"
 cmd=("$PY" "$script" --env-id "$env_id" --seed "$seed" --output-dir "$output_dir" --run-name "$name"
-    --threads 1 "$@")
+    --threads 1 ${mode[@]+"${mode[@]}"} "$@")
 printf '=== run_one %s on %s (pid %s):' "$(date '+%Y-%m-%dT%H:%M:%S')" "$(hostname)" "$$" >>"$log"
 printf ' %q' "${cmd[@]}" >>"$log"
 printf '\n' >>"$log"
-echo "start $name"
+echo "start $name$note"
 start=$SECONDS
 
 # Job control (set -m) gives python its own process group, so that a terminal's Ctrl-C reaches it once,

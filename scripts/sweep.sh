@@ -70,16 +70,35 @@ echo "sweep: $note; running $n_todo, $JOBS at a time, in $OUTPUT_DIR"
 tmp="$(mktemp -d)"
 tasks="$tmp/tasks" events="$tmp/events"
 : >"$tasks"
-while IFS=$'\t' read -r algo env seed _; do  # NUL-separated words: xargs -0 -n passes them verbatim
-    printf '%s\0' "$algo" "$env" "$seed" "$OUTPUT_DIR" ${EXTRA[@]+"${EXTRA[@]}"} >>"$tasks"
+while IFS=$'\t' read -r algo env seed name; do  # NUL-separated words: xargs -0 -n passes them verbatim
+    printf '%s\0' "$name" "$algo" "$env" "$seed" "$OUTPUT_DIR" ${EXTRA[@]+"${EXTRA[@]}"} >>"$tasks"
 done <<<"$TODO"
 mkfifo "$events"
+
+# xargs stops starting commands once one dies of a signal or exits 255, so one `kill -9` (or the OOM
+# killer) of a run_one.sh would end the sweep. Each run_one.sh goes through this wrapper, which turns such
+# an end into a plain status 1 and prints the FAILED line run_one.sh could not. Its trap (a handler, not
+# an ignore, which run_one.sh would inherit) keeps it alive through the sweep's SIGTERM to wait for the run.
+# shellcheck disable=SC2016  # expanded by the wrapper's bash, not here
+wrapper='trap : INT TERM HUP
+run_one=$1 name=$2
+shift 2
+status=0
+"$run_one" "$@" || status=$?
+if [[ $status -gt 128 || $status -eq 255 ]]; then
+    reason="exit $status"
+    [[ $status -gt 128 ]] && reason="killed (SIG$(kill -l $((status - 128)) 2>/dev/null || echo $((status - 128))))"
+    echo "FAILED $name: run_one.sh $reason"
+    exit 1
+fi
+exit $status'
 
 # xargs and the runs get their own process group (job control, set -m; unlike a plain `&` it also leaves
 # their SIGINT alone): a Ctrl-C reaches this script only, which stops them with SIGTERM (run_one.sh turns
 # it into the run's KeyboardInterrupt) and still reports what happened.
 set -m
-xargs -0 -r -n $((4 + ${#EXTRA[@]})) -P "$JOBS" "$HERE/run_one.sh" <"$tasks" >"$events" &
+xargs -0 -r -n $((5 + ${#EXTRA[@]})) -P "$JOBS" bash -c "$wrapper" run_one_wrapper "$HERE/run_one.sh" \
+    <"$tasks" >"$events" &
 xargs_pid=$!
 set +m
 interrupted=0

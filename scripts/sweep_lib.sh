@@ -14,7 +14,8 @@ COMMON_FLAGS_HELP='  --algos "A B ..."   algorithm scripts, without .py (require
   --output-dir DIR    sweep folder; run folders are DIR/{env}__{algo}__{seed} (default: runs)'
 # After each launcher's own flags: `--` takes everything after it, so it is listed last.
 COMMON_TAIL_HELP='  -h, --help          this text
-  -- ARGS...          passed to every run (after the defaults, so they can override them)'
+  -- ARGS...          passed to every run (after the defaults, so they can override them; not --seed,
+                      --env-id, --output-dir, --run-name, --resume or --overwrite: the sweep sets those)'
 
 die() { echo "$(basename "$0"): error: $*" >&2; exit 2; }
 
@@ -42,13 +43,16 @@ parse_common_flag() {
 # require_positive_int FLAG VALUE
 require_positive_int() { [[ "$2" =~ ^[1-9][0-9]*$ ]] || die "$1 must be a positive integer, got '$2'"; }
 
-# make_grid: checks --algos, --envs, --seeds; sets GRID (tab-separated lines: algo env seed run_name)
-# and makes OUTPUT_DIR absolute.
+# make_grid: checks --algos, --envs, --seeds and the -- ARGS; sets GRID (tab-separated lines: algo env
+# seed run_name) and makes OUTPUT_DIR absolute.
 make_grid() {
     [[ -n "$ALGOS" ]] || die "--algos is required (e.g. --algos \"ppo_trajkl spo\")"
     [[ -n "$ENVS" ]] || die "--envs is required (e.g. --envs cheetah-run, or --envs paper)"
     [[ -n "$SEEDS" ]] || die "--seeds is required (e.g. --seeds 10)"
     command -v "$PY" >/dev/null || die "no '$PY' on PATH (activate the project's venv, or set PYTHON)"
+    # run_one.sh refuses them too, but only once the runs start: refused here, before anything is launched
+    "$PY" "$HERE/sweep_state.py" extra-args "$(basename "$0")" ${EXTRA[@]+"${EXTRA[@]}"} \
+        || die "-- ARGS holds flags the sweep sets itself"
     GRID="$("$PY" "$HERE/sweep_state.py" grid --algos "$ALGOS" --envs "$ENVS" --seeds "$SEEDS")" || exit 2
     OUTPUT_DIR="$(realpath -m "$OUTPUT_DIR")"
 }

@@ -2,17 +2,23 @@
 
 Standard library only: it runs before (and beside) any training, with whatever `python` is on PATH.
 
+It is also the one place that spells run names ({env}__{algo}__{seed}, the env part as the algorithm
+scripts spell their folder), parses seed lists and reads a run folder's JSON files: tune.py and
+aggregate.py import it, run_one.sh asks it (`name`, `next`, `extra-args`).
+
 A run folder OUTPUT_DIR/{env}__{algo}__{seed} written through scripts/run_one.sh holds run.log (every
 attempt's stdout and stderr), .lock (held while an attempt runs), exit_code (written when an attempt
-ends) and what the algorithm script writes (config.json, metrics.csv, result.json, ...). Its state:
+ends) and what the algorithm script writes (config.json, metrics.csv, result.json, checkpoint.pt and
+checkpoint.json while unfinished, ...). Its state:
 
   completed  result.json says completed: true
   running    an attempt holds .lock
+  resumable  not completed, and checkpoint.pt is there: the next attempt continues from it (--resume)
   failed     anything else that exists: result.json says completed: false (crash, NaN, Ctrl-C), or the
              script exited non-zero before writing one (a bad argument), or the attempt was killed
   missing    no run folder (never started, or still queued on SLURM)
 
-Subcommands (see --help): grid, check, pending, record, report.
+Subcommands (see --help): grid, check, pending, record, report, name, next, extra-args.
 """
 
 import argparse
@@ -22,11 +28,15 @@ import fcntl
 import json
 import os
 import re
+import signal
 import sys
+import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRID_FILE = "sweep_runs.tsv"  # every (algo, env, seed, name) a launcher was asked for in this folder
 NOT_ALGORITHMS = {"setup", "conftest"}  # *.py at the root that are not algorithm scripts
+SWEEP_FILES = {"run.log", ".lock", "exit_code", "exit_code.tmp"}  # run_one.sh's own files in a run folder
+STATES = ("completed", "running", "resumable", "failed", "missing")
 
 
 def fail(message):
@@ -53,36 +63,47 @@ def algorithm_scripts(root=ROOT):
 
 
 def parse_seeds(text):
-    """`10` -> 1..10 (the scripts' default seed is 1); `0-9` -> 0..9; `1 4 7` or `1,4,7` -> those seeds."""
+    """`10` -> 1..10 (the scripts' default seed is 1); `0-9` -> 0..9; `1 4 7` or `1,4,7` -> those seeds.
+    Raises ValueError naming what is wrong (sweeps, tune.py and reproduce_lib.sh all parse seeds here)."""
     text = text.strip()
     if re.fullmatch(r"\d+", text):
         count = int(text)
         if count < 1:
-            fail(f"--seeds {text!r}: a count of seeds must be >= 1")
+            raise ValueError(f"{text!r}: a count of seeds must be >= 1")
         return list(range(1, count + 1))
     if m := re.fullmatch(r"(\d+)\s*-\s*(\d+)", text):
         first, last = int(m[1]), int(m[2])
         if last < first:
-            fail(f"--seeds {text!r}: empty range (the range is inclusive: 0-9 means ten seeds)")
+            raise ValueError(f"{text!r}: empty range (the range is inclusive: 0-9 means ten seeds)")
         return list(range(first, last + 1))
     items = [s for s in re.split(r"[\s,]+", text) if s]
     if not items or not all(re.fullmatch(r"\d+", s) for s in items):
-        fail(f'--seeds {text!r}: expected a count (10), an inclusive range (0-9) or a list ("1 2 3" or 1,2,3)')
+        raise ValueError(f'{text!r}: expected a count (10), an inclusive range (0-9) or a list ("1 2 3" or 1,2,3)')
     seeds = [int(s) for s in items]
     if len(set(seeds)) != len(seeds):
-        fail(f"--seeds {text!r}: a seed is repeated")
+        raise ValueError(f"{text!r}: a seed is repeated")
     return seeds
 
 
 def env_name(env_id):
-    """The env part of a run name, as common.run.RunLogger spells it: `dm_control/x-y-v0` -> `x-y`."""
+    """The env part of a run name, as common.run.RunLogger spells it (common.parse_env_id(env_id)[1] with / as
+    _), without importing dm_control: `dm_control/x-y-v0` -> `x-y`, `Hopper-v5` -> `Hopper-v5`."""
     if env_id.startswith("dm_control/"):
         env_id = env_id[len("dm_control/") :].removesuffix("-v0")
     return env_id.replace("/", "_")
 
 
 def run_name(algo, env_id, seed):
+    """The run folder's name in a sweep (and a tune.py trial): {env}__{algo}__{seed}."""
     return f"{env_name(env_id)}__{algo}__{seed}"
+
+
+def parse_run_name(name):
+    """(algo, env, seed) of a folder named {env}__{algo}__{seed}, or None for any other name."""
+    parts = name.split("__")
+    if len(parts) == 3 and all(parts) and parts[2].isdigit():
+        return parts[1], parts[0], int(parts[2])
+    return None
 
 
 def check_envs(envs, root):
@@ -122,18 +143,25 @@ def grid(algos, envs, seeds, root=ROOT, check=True):
         fail("--envs paper stands for the paper's 13 tasks and cannot be mixed with other ids")
     if check:
         check_envs(envs, root)
-    rows = [(a, e, s, run_name(a, e, s)) for a in algos for e in envs for s in parse_seeds(seeds)]
+    try:
+        seed_list = parse_seeds(seeds)
+    except ValueError as e:
+        fail(f"--seeds {e}")
+    rows = [(a, e, s, run_name(a, e, s)) for a in algos for e in envs for s in seed_list]
     names = [r[3] for r in rows]
     if len(set(names)) != len(names):
         fail("two entries of the grid map to the same run name (an algo or env given twice?)")
     return rows
 
 
-def read_grid(lines):
+def read_grid(lines, source="the grid"):
     rows = []
-    for line in lines:
+    for number, line in enumerate(lines, start=1):
         if line.strip():
-            algo, env, seed, name = line.rstrip("\n").split("\t")
+            fields = line.rstrip("\n").split("\t")
+            if len(fields) != 4 or not fields[2].isdigit():
+                fail(f"{source}, line {number}: expected algo, env, seed and run name separated by tabs: {line!r}")
+            algo, env, seed, name = fields
             rows.append((algo, env, int(seed), name))
     return rows
 
@@ -164,49 +192,159 @@ def is_locked(run_dir):
 
 
 def last_error_line(log_path):
-    """The most telling line of the last attempt in run.log: the last one that names an error."""
+    """The most telling line of the last attempt in run.log: the last one that names an error (run_one.sh's
+    own `=== run_one` lines do not count: their exit status says less than the reason for it)."""
     try:
         with open(log_path, errors="replace") as f:
             text = f.read()
     except FileNotFoundError:
         return "no run.log"
+    except OSError as e:
+        return f"unreadable run.log ({e})"
     attempt = text.rsplit("=== run_one ", 1)[-1].splitlines()[1:] if "=== run_one " in text else text.splitlines()
     lines = [ln.strip(" \t│┃|╭╮╰╯─━") for ln in attempt]
-    lines = [ln for ln in lines if ln and not re.fullmatch(r"[\W_]+", ln)]
+    lines = [ln for ln in lines if ln and not re.fullmatch(r"[\W_]+", ln) and not ln.startswith("=== run_one")]
     for ln in reversed(lines):
         if re.search(r"error|Unrecognized|Traceback|Killed|Terminated", ln, re.IGNORECASE):
             return ln
     return lines[-1] if lines else "empty log"
 
 
-def run_state(run_dir):
-    """(state, detail) of one run folder; state in completed, running, failed, missing."""
-    if not os.path.isdir(run_dir):
-        return "missing", "not started"
-    result = None
+def read_json_object(path):
+    """(dict, None) when path holds a JSON object; (None, None) when there is no such file; else (None, why):
+    unreadable, not valid JSON, or valid JSON but not an object. Never raises."""
+    name = os.path.basename(path)
     try:
-        with open(os.path.join(run_dir, "result.json")) as f:
-            result = json.load(f)
+        with open(path, "rb") as f:
+            data = f.read()
     except FileNotFoundError:
-        pass
-    except (OSError, ValueError) as e:  # result.json is written atomically, so this should never happen
-        result = {"completed": False, "error": f"unreadable result.json ({e})"}
-    if isinstance(result, dict) and result.get("completed") is True:
-        score = result.get("final_score")
-        return "completed", f"final_score {score:.2f}" if isinstance(score, (int, float)) else "completed"
-    if is_locked(run_dir):
-        return "running", "an attempt holds .lock"
+        return None, None
+    except OSError as e:
+        return None, f"unreadable {name} ({e.strerror or e})"
+    try:
+        value = json.loads(data)
+    except ValueError as e:  # JSONDecodeError, or bytes that are not UTF-8
+        return None, f"{name} is not valid JSON ({e})"
+    if not isinstance(value, dict):
+        return None, f"{name} is not a JSON object (it holds {type(value).__name__} {str(value)[:40]!r})"
+    return value, None
+
+
+def signal_reason(code):
+    """`killed (SIGKILL; out of memory?)` for an exit status 128 + N (a process killed by signal N), else None."""
+    if not code.isdigit() or not 128 < int(code) < 128 + 65:
+        return None
+    number = int(code) - 128
+    try:
+        name = signal.Signals(number).name
+    except ValueError:
+        name = f"signal {number}"
+    return f"killed ({name}; out of memory?)" if number == signal.SIGKILL else f"killed ({name})"
+
+
+def checkpoint_note(run_dir):
+    """`resumable at iteration I/N` from checkpoint.json, or None when the folder has no checkpoint.pt."""
+    if not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
+        return None
+    info, problem = read_json_object(os.path.join(run_dir, "checkpoint.json"))
+    if info is None:
+        return f"resumable ({problem or 'no checkpoint.json'})"
+    iteration, total = info.get("iteration"), info.get("num_iterations")
+    if isinstance(iteration, int) and isinstance(total, int):
+        return f"resumable at iteration {iteration}/{total}"
+    return "resumable (checkpoint.json names no iteration)"
+
+
+def stop_reason(run_dir, result, problem):
+    """Why an attempt that is not running did not complete."""
     log = os.path.join(run_dir, "run.log")
-    if isinstance(result, dict):
-        return "failed", str(result.get("error") or "result.json says completed: false")
     try:
         with open(os.path.join(run_dir, "exit_code")) as f:
             code = f.read().strip()
     except FileNotFoundError:
-        return "failed", f"killed: no result.json and no exit status ({last_error_line(log)})"
+        code = None
+    killed = signal_reason(code) if code is not None else None
+    if killed and code != "130":  # python could not write result.json: any there is an earlier attempt's
+        return killed
+    if problem:
+        return problem
+    if result is not None:
+        return str(result.get("error") or "result.json says completed: false")
+    _, config_problem = read_json_object(os.path.join(run_dir, "config.json"))
+    if config_problem:
+        return config_problem
+    if code is None:
+        return f"killed: no result.json and no exit status ({last_error_line(log)})"
+    if killed:
+        return killed
     if code == "0":
-        return "failed", "exited 0 without writing result.json"
-    return "failed", f"exit {code}: {last_error_line(log)}"
+        return "exited 0 without writing result.json"
+    return f"exit {code}: {last_error_line(log)}"
+
+
+def run_state(run_dir, locked=None):
+    """(state, detail) of one run folder; state in STATES. locked: whether an attempt holds .lock (None: probe
+    it; run_one.sh, which holds it itself, passes False)."""
+    if not os.path.isdir(run_dir):
+        return "missing", "not started"
+    result, problem = read_json_object(os.path.join(run_dir, "result.json"))
+    if result is not None and result.get("completed") is True:
+        score = result.get("final_score")
+        detail = f"final_score {score:.2f}" if isinstance(score, (int, float)) else "completed"
+        _, config_problem = read_json_object(os.path.join(run_dir, "config.json"))
+        return "completed", f"{detail}; {config_problem}" if config_problem else detail
+    if is_locked(run_dir) if locked is None else locked:
+        return "running", "an attempt holds .lock"
+    reason = stop_reason(run_dir, result, problem)
+    note = checkpoint_note(run_dir)
+    if note:
+        return "resumable", f"{note}; stopped: {reason}"
+    return "failed", reason
+
+
+def next_attempt(run_dir):
+    """(what run_one.sh does next, detail): skip (completed), resume (a checkpoint), overwrite (an unfinished
+    attempt's files are there, the script refuses such a folder without --overwrite) or new. Asked by
+    run_one.sh once it holds the folder's lock."""
+    state, detail = run_state(run_dir, locked=False)
+    if state == "completed":
+        return "skip", detail
+    if state == "resumable":
+        return "resume", detail
+    if os.path.isdir(run_dir) and set(os.listdir(run_dir)) - SWEEP_FILES:
+        return "overwrite", detail
+    return "new", detail
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Extra arguments of a sweep: those that would override what the sweep sets itself are refused
+# ---------------------------------------------------------------------------------------------------------
+SWEEP_SET = {  # flag -> (run_one.sh's way to set it, the launchers' way)
+    "--seed": ("the SEED argument", "--seeds"),
+    "--env-id": ("the ENV argument", "--envs"),
+    "--output-dir": ("the OUTPUT_DIR argument", "--output-dir (before --)"),
+    "--run-name": (
+        "nothing: run names are {env}__{algo}__{seed}",
+        "nothing: run names are {env}__{algo}__{seed}; give each variant its own --output-dir",
+    ),
+}
+for _flag in ("--resume", "--overwrite", "--no-resume", "--no-overwrite"):
+    SWEEP_SET[_flag] = ("nothing: it passes --resume when the run has a checkpoint, --overwrite to redo an "
+                        "unfinished run without one",) * 2  # fmt: skip
+
+
+def refused_extra_args(tool, args):
+    """Messages for the extra args a sweep sets itself, in any spelling tyro accepts (--env-id, --env_id,
+    --env-id=X): passed on, they would silently override the sweep's own (issue 11, defect 3)."""
+    messages = []
+    for arg in args:
+        if not arg.startswith("--") or arg == "--":
+            continue
+        flag = arg.split("=", 1)[0].replace("_", "-")
+        if flag in SWEEP_SET:
+            use = SWEEP_SET[flag][0 if tool == "run_one.sh" else 1]
+            messages.append(f"{arg!r} in the arguments for the runs: {tool} sets {flag} itself; use {use}")
+    return messages
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -222,6 +360,24 @@ def cmd_check(args):
     raise SystemExit(0 if state == "completed" else 1)
 
 
+def cmd_next(args):
+    action, detail = next_attempt(args.run_dir)
+    print(f"{action}\t{detail}")
+
+
+def cmd_name(args):
+    if not re.fullmatch(r"\d+", args.seed):
+        fail(f"SEED must be a non-negative integer, got {args.seed!r}")
+    print(run_name(args.algo.removesuffix(".py"), args.env, int(args.seed)))
+
+
+def cmd_seeds(args):
+    try:
+        print("\n".join(map(str, parse_seeds(args.seeds))))
+    except ValueError as e:
+        fail(f"--seeds {e}")
+
+
 def cmd_pending(args):
     """Grid rows (stdin) whose run is neither completed nor running: what a launcher should start."""
     rows = read_grid(sys.stdin)
@@ -234,35 +390,53 @@ def cmd_pending(args):
 def cmd_record(args):
     """Add the grid rows (stdin) to OUTPUT_DIR/sweep_runs.tsv, so that sweep_status.sh knows what is missing."""
     path = os.path.join(args.output_dir, GRID_FILE)
-    old = read_grid(open(path)) if os.path.exists(path) else []
-    seen = {r[3] for r in old}
-    new = [r for r in read_grid(sys.stdin) if r[3] not in seen]
-    if new:
-        with open(f"{path}.tmp", "w") as f:
-            f.write(format_grid(old + new))
-        os.replace(f"{path}.tmp", path)
+    rows = read_grid(sys.stdin)
+    # Sweeps into one folder may record at the same time: the read-modify-write is under an exclusive lock,
+    # and each writer has its own temporary file, renamed over the grid file (readers never see half).
+    with open(f"{path}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        old = read_grid(open(path), path) if os.path.exists(path) else []
+        seen = {r[3] for r in old}
+        new = [r for r in rows if r[3] not in seen]
+        if not new:
+            return
+        fd, tmp = tempfile.mkstemp(dir=args.output_dir, prefix=f".{GRID_FILE}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(format_grid(old + new))
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would hide the grid from the other users of a cluster
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
 
 
 def discover(output_dir):
     """Run folders in OUTPUT_DIR (when no grid is known): folders named {env}__{algo}__{seed}."""
     rows = []
     for name in sorted(os.listdir(output_dir)) if os.path.isdir(output_dir) else []:
-        parts = name.split("__")
-        if len(parts) == 3 and parts[2].isdigit() and os.path.isdir(os.path.join(output_dir, name)):
-            rows.append((parts[1], parts[0], int(parts[2]), name))
+        parsed = parse_run_name(name)
+        if parsed and os.path.isdir(os.path.join(output_dir, name)):
+            rows.append((*parsed, name))
     return rows
 
 
 def cmd_report(args):
-    """Completed / running / failed / missing runs, every failed one with its reason and log path.
-    Exit status 0 when every run is completed, 1 otherwise."""
+    """Completed / running / resumable / failed / missing runs, every failed one with its reason and log path.
+    Exit status 0 when every run is completed, 1 otherwise, 2 when DIR holds no run of a sweep."""
+    grid_path = os.path.join(args.output_dir, GRID_FILE)
     if args.grid == "-":
         rows, source = read_grid(sys.stdin), "the sweep's grid"
-    elif os.path.exists(os.path.join(args.output_dir, GRID_FILE)):
-        rows, source = read_grid(open(os.path.join(args.output_dir, GRID_FILE))), GRID_FILE
+    elif os.path.exists(grid_path):
+        rows, source = read_grid(open(grid_path), grid_path), GRID_FILE
     else:
         rows, source = discover(args.output_dir), "the run folders found (no grid known: none counts as missing)"
-    by_state = {"completed": [], "running": [], "failed": [], "missing": []}
+    if not rows:
+        fail(f"{args.output_dir} holds no run folder of a sweep ({{env}}__{{algo}}__{{seed}}) and no {GRID_FILE}: "
+             "is it the sweep's --output-dir?")  # fmt: skip
+    by_state = {state: [] for state in STATES}
     for row in rows:
         run_dir = os.path.join(args.output_dir, row[3])
         state, detail = run_state(run_dir)
@@ -270,13 +444,13 @@ def cmd_report(args):
     counts = ", ".join(f"{len(v)} {k}" for k, v in by_state.items())
     print(f"{args.output_dir}: {len(rows)} runs ({source}): {counts}")
     limit = None if args.all else 20
-    for state in ("failed", "running", "missing", "completed"):
+    for state in ("failed", "resumable", "running", "missing", "completed"):
         entries = by_state[state]
         if not entries or (state == "completed" and not args.all):
             continue
         print(f"{state}:")
         for name, detail, log in entries[:limit] if state != "failed" else entries:
-            if state == "failed":
+            if state in ("failed", "resumable"):
                 print(f"  {name}  log: {log}\n      {detail}")
             elif state == "running":
                 print(f"  {name}  log: {log}")
@@ -287,7 +461,22 @@ def cmd_report(args):
     raise SystemExit(0 if len(by_state["completed"]) == len(rows) else 1)
 
 
+def cmd_extra_args(argv):
+    """`extra-args TOOL ARGS...`: exit 2 naming every argument a sweep sets itself (not argparse: ARGS are
+    another program's flags)."""
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: sweep_state.py extra-args TOOL [ARGS...]\n\nExit 2, naming them, if ARGS (for the runs of a "
+              "sweep) hold a flag the sweep sets itself.\n\n  -h, --help  this text")  # fmt: skip
+        raise SystemExit(0 if argv else 2)
+    messages = refused_extra_args(argv[0], argv[1:])
+    for message in messages:
+        print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2 if messages else 0)
+
+
 def main():
+    if sys.argv[1:2] == ["extra-args"]:
+        cmd_extra_args(sys.argv[2:])
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("grid", help="print the (algo, env, seed, run name) rows of a sweep, tab-separated")
@@ -300,6 +489,17 @@ def main():
     p = sub.add_parser("check", help="print a run folder's state; exit 0 iff completed")
     p.add_argument("run_dir", help="one run folder")
     p.set_defaults(func=cmd_check)
+    p = sub.add_parser("next", help="what run_one.sh does with a run folder: skip, resume, overwrite or new")
+    p.add_argument("run_dir", help="one run folder")
+    p.set_defaults(func=cmd_next)
+    p = sub.add_parser("name", help="the run name {env}__{algo}__{seed} of one run")
+    p.add_argument("algo", help="algorithm script, without .py")
+    p.add_argument("env", help="env id, in any spelling the scripts accept")
+    p.add_argument("seed", help="a non-negative integer")
+    p.set_defaults(func=cmd_name)
+    p = sub.add_parser("seeds", help="the seeds of a --seeds value, one a line")
+    p.add_argument("seeds", help='a count (10: 1..10), a range (0-9) or a list ("1 2 3")')
+    p.set_defaults(func=cmd_seeds)
     for name, func in (("pending", cmd_pending), ("record", cmd_record)):
         p = sub.add_parser(name, help=func.__doc__.split("\n")[0])
         p.add_argument("output_dir", help="the sweep folder")

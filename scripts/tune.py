@@ -40,7 +40,6 @@ Everything after `--` is passed to every run, e.g. `-- --policy-hidden-sizes 256
 import argparse
 import concurrent.futures
 import csv
-import json
 import math
 import os
 import random
@@ -54,6 +53,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
+import sweep_state  # noqa: E402  (run names and seed lists: one spelling for every tool in scripts/)
 from search_spaces import SEARCH_SPACES, TASK_BOUNDS  # noqa: E402
 
 HEARTBEAT_KEY = "tune:heartbeat"
@@ -121,13 +121,9 @@ def param_flags(algo, params, value_lr="fixed"):
     return flags
 
 
-def run_name(env_id, algo, seed):
-    return f"{env_id.replace('/', '_')}__{algo}__{seed}"
-
-
 def run_one(algo, env_id, seed, out_dir, args):
     """One run through scripts/run_one.sh (or the script itself if that is missing); its tail mean."""
-    name = run_name(env_id, algo, seed)
+    name = sweep_state.run_name(algo, env_id, seed)  # the folder the script writes, whatever the spelling
     launcher = os.path.join(HERE, "run_one.sh")
     if os.path.exists(launcher):
         cmd = ["bash", launcher, algo, env_id, str(seed), out_dir, *args]
@@ -150,12 +146,10 @@ def run_one(algo, env_id, seed, out_dir, args):
         if not line.startswith("start "):
             print(f"  {line}", flush=True)
     run_dir = os.path.join(out_dir, name)
-    result = {}
-    if os.path.exists(os.path.join(run_dir, "result.json")):
-        with open(os.path.join(run_dir, "result.json")) as f:
-            result = json.load(f)
-    if proc.returncode != 0 or not result.get("completed"):
-        reason = result.get("error") or _last_error_line(stderr, run_dir) or f"exit status {proc.returncode}"
+    result, problem = sweep_state.read_json_object(os.path.join(run_dir, "result.json"))
+    if proc.returncode != 0 or result is None or result.get("completed") is not True:
+        fallback = f"exit status {proc.returncode}" if proc.returncode else f"no result.json in {run_dir}"
+        reason = problem or (result or {}).get("error") or _last_error_line(stderr, run_dir) or fallback
         raise RunFailed(f"{name}: {reason}")
     return tail_mean(os.path.join(run_dir, "metrics.csv"), args_value(args, "--num-iterations"))
 
@@ -420,20 +414,11 @@ def parse_task(text):
 
 
 def parse_seeds(text):
-    """`8` -> 1..8 (the scripts' default seed is 1); `0-7` -> 0..7; `1,5,9` -> those."""
+    """`8` -> 1..8 (the scripts' default seed is 1); `0-7` -> 0..7; `1,5,9` -> those (as the sweeps)."""
     try:
-        if "," in text:
-            seeds = [int(s) for s in text.split(",") if s]
-        elif "-" in text:
-            first, last = (int(s) for s in text.split("-"))
-            seeds = list(range(first, last + 1))
-        else:
-            seeds = list(range(1, int(text) + 1))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a count (8), a range (0-7) or a list (1,5,9)") from None
-    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct non-negative seeds, at least one")
-    return seeds
+        return sweep_state.parse_seeds(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def parse_params(text):

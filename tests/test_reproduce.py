@@ -95,9 +95,9 @@ def test_slurm_dry_run_lists_the_array_tasks(tmp_path):
     stdout, _, _, _ = dry_run("reproduce_table3.sh", "--slurm", "--slurm-args", "--time 1:00:00 --mem 2G",
                               "--envs", "cartpole-balance cheetah-run", "--seeds", "3", tmp_path=tmp_path)  # fmt: skip
     assert total(stdout) == (2, 2 * 2 * 3)
-    tasks = re.findall(r'^    "ppo_trajkl (\S+) (\d+)"$', stdout, re.MULTILINE)
+    tasks = re.findall(r'^    "ppo_trajkl (\S+) (\d+) \S+__ppo_trajkl__\d+"$', stdout, re.MULTILINE)
     assert len(tasks) == 2 * 2 * 3
-    assert stdout.count("#SBATCH --time=1:00:00") == 2
+    assert stdout.count('#SBATCH --time="1:00:00"') == 2
     assert "--value-epochs 0" in stdout and "--value-epochs 10" in stdout
 
 

@@ -67,7 +67,7 @@ def test_sweep_completes_skips_and_reruns_only_what_is_missing(tmp_path):
         assert config["args"]["threads"] == 1 and config["torch_threads"] == 1
         assert config["args"]["num_iterations"] == 1  # the extra arguments reached the run
         assert "exit status 0" in (out / name / "run.log").read_text()
-    assert "4 completed, 0 running, 0 failed, 0 missing" in first.stdout
+    assert "4 completed, 0 running, 0 resumable, 0 failed, 0 missing" in first.stdout
     before = {name: snapshot(out / name) for name in names}
 
     again = sweep(out, "ppo_baseline ppo_trajkl", 2, check=0)
@@ -81,6 +81,7 @@ def test_sweep_completes_skips_and_reruns_only_what_is_missing(tmp_path):
     assert sum(line.startswith("[") for line in third.stdout.splitlines()) == 1  # one run ended, no other
     assert read_json(out / names[2] / "result.json")["completed"] is True
     assert (out / names[2] / "run.log").read_text().count("=== run_one 20") == 2  # two attempts, one log
+    assert " --overwrite" in (out / names[2] / "run.log").read_text().rsplit("=== run_one ", 1)[1]
     assert len(list((out / names[2]).glob("events.out.tfevents.*"))) == 1  # the stale curve was dropped
     for name in names[:2] + names[3:]:
         assert snapshot(out / name) == before[name]
@@ -93,7 +94,7 @@ def test_failed_run_is_named_with_its_log_and_fails_the_sweep(tmp_path):
     failed, ok = out / "cartpole-balance__ppo_baseline__1", out / "cartpole-balance__ppo_trajkl__1"
     assert read_json(ok / "result.json")["completed"] is True
     assert not (failed / "result.json").exists()
-    assert "1 completed, 0 running, 1 failed, 0 missing" in proc.stdout
+    assert "1 completed, 0 running, 0 resumable, 1 failed, 0 missing" in proc.stdout
     summary = proc.stdout.split("\nsummary:")[1]
     assert f"cartpole-balance__ppo_baseline__1  log: {failed}/run.log" in summary
     assert "exit 2: Unrecognized options: --kl-estimator" in summary  # the reason, from the log
@@ -218,21 +219,24 @@ def test_slurm_dry_run_prints_one_array_over_the_runs_left(tmp_path):
               "--output-dir", out, "--partition", "cpu", "--time", "2:00:00", "--mem", "2G", "--cpus-per-task", "1",
               "--max-concurrent", "2", "--dry-run", "--", "--num-iterations", "1", check=0)  # fmt: skip
     script = proc.stdout
-    for line in ["#SBATCH --array=0-2%2", "#SBATCH --partition=cpu", "#SBATCH --time=2:00:00",
-                 "#SBATCH --mem=2G", "#SBATCH --cpus-per-task=1", f"#SBATCH --output={out}/slurm/%A_%a.out",
-                 f"export PYTHON={sys.executable}"]:  # fmt: skip
+    for line in ["#SBATCH --array=0-2%2", '#SBATCH --partition="cpu"', '#SBATCH --time="2:00:00"',
+                 '#SBATCH --mem="2G"', "#SBATCH --cpus-per-task=1", f'#SBATCH --output="{out}/slurm/%A_%a.out"',
+                 "#SBATCH --requeue", "#SBATCH --signal=B:USR1@120", f"export PYTHON={sys.executable}"]:  # fmt: skip
         assert line in script.splitlines(), line
     tasks = script.split("tasks=(\n")[1].split("\n)")[0].split("\n")
     assert [t.strip() for t in tasks] == [
-        '"ppo_baseline cartpole-balance 1"', '"ppo_trajkl cartpole-balance 1"', '"ppo_trajkl cartpole-balance 2"'
+        f'"{a} cartpole-balance {s} cartpole-balance__{a}__{s}"'
+        for a, s in [("ppo_baseline", 1), ("ppo_trajkl", 1), ("ppo_trajkl", 2)]
     ]  # fmt: skip
-    assert f'{SCRIPTS}/run_one.sh "$algo" "$env" "$seed" {out} --num-iterations 1' in script
+    assert f'run_one=({SCRIPTS}/run_one.sh "$algo" "$env" "$seed" {out} --num-iterations 1)' in script
     assert not (out / "slurm").exists()  # a dry run writes nothing
     # the script is valid bash, and task 1 runs the second (algo, env, seed) through run_one.sh
-    body = script.split("\n", 1)[1].replace(f"exec {SCRIPTS}/run_one.sh", "echo")
+    body = script.split("\n", 1)[1].replace('"${run_one[@]}" &', 'echo "${run_one[@]:1}" &')
     task = subprocess.run(["bash", "-c", body], env={**ENV, "SLURM_ARRAY_TASK_ID": "1"}, capture_output=True,
                           text=True, check=True)  # fmt: skip
     assert task.stdout.split() == ["ppo_trajkl", "cartpole-balance", "1", str(out), "--num-iterations", "1"]
+    no_requeue = sh("sweep_slurm.sh", *GRID, "--signal-seconds", "0", "--dry-run", check=0).stdout
+    assert "#SBATCH --signal" not in no_requeue and "#SBATCH --requeue" not in no_requeue
 
 
 def test_status_reports_each_state_from_the_run_folders(tmp_path):
@@ -252,7 +256,7 @@ def test_status_reports_each_state_from_the_run_folders(tmp_path):
         fcntl.flock(lock, fcntl.LOCK_EX)  # as run_one.sh holds it during a run
         proc = sh("sweep_status.sh", out, *grid, check=1)
     text = proc.stdout
-    assert "6 runs (the sweep's grid): 1 completed, 1 running, 3 failed, 1 missing" in text
+    assert "6 runs (the sweep's grid): 1 completed, 1 running, 0 resumable, 3 failed, 1 missing" in text
     failed = text.split("failed:\n")[1].split("running:\n")[0]
     assert f"__2  log: {out}/cartpole-balance__ppo_baseline__2/run.log" in failed and "FloatingPointError x" in failed
     assert "exit 1: error: --clip-coef must be in (0, 1), got 2.0" in failed
@@ -276,4 +280,5 @@ def test_slurm_dry_run_of_the_paper_grid_splits_at_max_array_size():
     assert arrays == ["#SBATCH --array=0-1000", "#SBATCH --array=0-38"]
     tasks = [line.strip() for line in proc.stdout.splitlines() if line.startswith('    "')]
     assert len(tasks) == len(set(tasks)) == 1040
-    assert tasks[0] == '"ppo_trajkl ball_in_cup-catch 1"' and tasks[-1] == '"tr_ppo_rb walker-walk 10"'
+    assert tasks[0] == '"ppo_trajkl ball_in_cup-catch 1 ball_in_cup-catch__ppo_trajkl__1"'
+    assert tasks[-1] == '"tr_ppo_rb walker-walk 10 walker-walk__tr_ppo_rb__10"'

@@ -2,14 +2,20 @@
 sweep as a job array; re-submitting it submits only the run that is not completed.
 
 Needs root and Debian's slurm-wlm and munge (.ci/run installs them); skipped with the reason otherwise.
+The requeue tests take minutes each: SLURM signals a task at its time limit in steps of about 30 s, and
+holds a requeued task for a while before it starts it again.
 """
 
+import os
 import re
+import subprocess
+import sys
 
 import pytest
-from conftest import read_json
+from conftest import ROOT, read_json
 from slurm_cluster import SlurmCluster, missing
 from test_sweep import TINY_RUN, sh, snapshot
+from test_sweep_faults import make_repo, run
 
 pytestmark = pytest.mark.skipif(missing() is not None, reason=str(missing()))
 
@@ -62,3 +68,65 @@ def test_slurm_job_array_runs_the_sweep_and_resubmits_only_what_is_left(cluster,
     assert snapshot(out / names[0]) == before
     assert read_json(out / names[1] / "result.json")["completed"] is True, cluster.logs()
     assert "2 runs (sweep_runs.tsv): 2 completed" in sh("sweep_status.sh", out, check=0).stdout
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Quoting (issue 11, defect 10) and requeue at the time limit
+# ---------------------------------------------------------------------------------------------------------
+def fake_submit(cluster, repo, out, *args, extra=()):
+    return run(repo, "sweep_slurm.sh", "--algos", "fake_algo", "--envs", "cartpole-balance", "--seeds", "1",
+               "--output-dir", out, "--cpus-per-task", "1", *args, "--", *extra, check=0,
+               env={"SLURM_CONF": cluster.env["SLURM_CONF"]})  # fmt: skip
+
+
+def test_an_output_dir_with_spaces_quotes_and_hashes_reaches_sbatch_intact(cluster, tmp_path):
+    repo = make_repo(tmp_path)
+    out = tmp_path / "a b#c'd\"e%f"  # a space ends an unquoted #SBATCH value, a # starts a comment there
+    proc = fake_submit(cluster, repo, out, "--time", "5", extra=["--num-iterations", "2"])
+    job = re.search(r"submitted job array (\d+)", proc.stdout)[1]
+    cluster.wait_jobs_done(timeout=120)
+    assert read_json(out / "cartpole-balance__fake_algo__1" / "result.json")["completed"] is True, cluster.logs()
+    assert (out / "slurm" / f"{job}_0.out").exists(), sorted(p.name for p in (out / "slurm").iterdir())
+
+
+def test_a_task_at_its_time_limit_requeues_and_completes_from_its_checkpoint(cluster, tmp_path):
+    repo = make_repo(tmp_path)
+    """About 2-3 minutes: a 1-minute limit, signalled 40 s before it, on a run of 70 one-second iterations."""
+    out = tmp_path / "sweep"
+    run_dir = out / "cartpole-balance__fake_algo__1"
+    fake_submit(cluster, repo, out, "--time", "1", "--signal-seconds", "40",
+                extra=["--num-iterations", "70", "--sleep", "1"])  # fmt: skip
+    cluster.wait_jobs_done(timeout=400)
+    log = (run_dir / "run.log").read_text()
+    assert read_json(run_dir / "result.json")["completed"] is True, log + cluster.logs()
+    attempts = log.split("=== run_one 20")[1:]
+    assert len(attempts) >= 2 and " --resume" in attempts[-1] and " --overwrite" not in log, log
+    assert sum(line.startswith("iter ") for line in log.splitlines()) <= 70 + len(attempts)  # no restart from 1
+    slurm_out = next((out / "slurm").glob("*.out")).read_text()
+    assert "requeueing job" in slurm_out, slurm_out
+
+
+def _scripts_checkpoint():
+    """Whether the algorithm scripts have issue 11's checkpoints (--checkpoint-every, --resume)."""
+    proc = subprocess.run([sys.executable, str(ROOT / "ppo_baseline.py"), "--help"], capture_output=True, text=True,
+                          env={**os.environ, "COLUMNS": "200"}, timeout=120)  # fmt: skip
+    return "--checkpoint-every" in proc.stdout and "--resume" in proc.stdout
+
+
+@pytest.mark.skipif(not _scripts_checkpoint(), reason="needs the scripts' --resume and --checkpoint-every (issue 11)")
+def test_a_real_run_at_its_time_limit_requeues_and_completes_from_its_checkpoint(cluster, tmp_path):
+    """ppo_baseline.py itself (a few minutes): a 1-minute limit, signalled 40 s before it, checkpoints every
+    iteration; the run ends completed, resumed at least once, with every iteration once in metrics.csv."""
+    out = tmp_path / "sweep"
+    run_dir = out / "cartpole-balance__ppo_baseline__1"
+    sh("sweep_slurm.sh", "--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "1", "--output-dir", out,
+       "--time", "1", "--signal-seconds", "40", "--", "--num-envs", "2", "--num-iterations", "60",
+       "--checkpoint-every", "1", check=0, env={"SLURM_CONF": cluster.env["SLURM_CONF"]})  # fmt: skip
+    cluster.wait_jobs_done(timeout=900)
+    log = (run_dir / "run.log").read_text()
+    assert read_json(run_dir / "result.json")["completed"] is True, log[-3000:] + cluster.logs()
+    attempts = log.split("=== run_one 20")[1:]
+    assert len(attempts) >= 2 and " --resume" in attempts[-1], log[-3000:]
+    iterations = [row.split(",")[0] for row in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
+    assert iterations == [str(i) for i in range(1, 61)]
+    assert not (run_dir / "checkpoint.pt").exists()

@@ -242,3 +242,11 @@ def test_sigterm_stops_the_runs_and_requeues_the_trial(tmp_path):
     assert trials[1].user_attrs["run_group"] == "trial_0000"  # the same run folders: resumed, not redone
     again = load(storage, "ppo_baseline").ask(tune.distributions("ppo_baseline"))
     assert again.number == 1 and again.params == trials[0].params
+
+
+def test_a_dm_control_spelling_finds_its_run_folder(tmp_path):
+    """Issue 11, defect 4: `dm_control/cartpole-balance-v0` runs into cartpole-balance__..., and tune.py looks
+    there (it looked for dm_control_cartpole-balance-v0__... and failed with "exit status 0")."""
+    value = tune.run_one("ppo_baseline", "dm_control/cartpole-balance-v0", 1, str(tmp_path),
+                         ["--num-envs", "2", "--num-iterations", "1"])  # fmt: skip
+    assert (tmp_path / "cartpole-balance__ppo_baseline__1" / "result.json").exists() and math.isfinite(value)

@@ -1,0 +1,72 @@
+"""A sweep whose run is killed mid-way (kill -9 of its python, as the OOM killer does) and re-run resumes the run
+from its checkpoint instead of starting it again: the iterations run in total, counted in the TensorBoard event
+files of both attempts, are those of the first attempt plus the rest after the checkpoint."""
+
+import glob
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from conftest import ROOT, TIMING_COLUMNS, read_json, read_metrics, run_script
+
+ENV = {**os.environ, "PYTHON": sys.executable, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+ITERATIONS, EVERY = 6, 2
+RUN = ["--num-envs", "2", "--num-iterations", ITERATIONS, "--checkpoint-every", EVERY]
+NAME = "cartpole-balance__ppo_baseline__1"
+
+
+def sweep(out):
+    cmd = [str(ROOT / "scripts" / "sweep.sh"), "--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "1",
+           "--jobs", "1", "--output-dir", str(out), "--", *map(str, RUN)]  # fmt: skip
+    return subprocess.Popen(cmd, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def iterations_run(folder):
+    """Iterations logged over every attempt: one charts/episodic_return event each, in the raw event files."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    count = 0
+    for path in glob.glob(str(folder / "events.out.tfevents.*")):
+        for event in EventFileLoader(path).Load():
+            count += sum(v.tag == "charts/episodic_return" for v in event.summary.value)
+    return count
+
+
+def python_of(folder):
+    """The pid of the run's python process: the one whose command line has the run's script and folder name."""
+    for pid in map(int, filter(str.isdigit, os.listdir("/proc"))):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmdline = f.read().split(b"\0")
+        except OSError:
+            continue
+        if any(a.endswith(b"ppo_baseline.py") for a in cmdline) and folder.name.encode() in cmdline:
+            return pid
+    raise AssertionError(f"no python process for {folder}")
+
+
+def test_a_killed_run_is_resumed_by_the_next_sweep(tmp_path):
+    out, folder = tmp_path / "sweep", tmp_path / "sweep" / NAME
+    proc = sweep(out)
+    deadline = time.time() + 300
+    while not ((folder / "checkpoint.json").exists() and len(read_metrics(folder)) > EVERY):
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()
+        time.sleep(0.05)
+    os.kill(python_of(folder), signal.SIGKILL)
+    first_output = proc.communicate(timeout=120)[0]
+    assert proc.returncode != 0 and "FAILED" in first_output
+    killed_at, checkpoint = len(read_metrics(folder)), read_json(folder / "checkpoint.json")["iteration"]
+
+    proc = sweep(out)
+    output = proc.communicate(timeout=600)[0]
+    assert proc.returncode == 0, output
+    assert read_json(folder / "result.json")["completed"] is True and len(read_metrics(folder)) == ITERATIONS
+    assert iterations_run(folder) == killed_at + ITERATIONS - checkpoint < killed_at + ITERATIONS, output
+    # and the run is the uninterrupted run, bit for bit
+    run_script("ppo_baseline.py", "--env-id", "cartpole-balance", "--seed", "1", *RUN, "--quiet", "--threads", "1",
+               "--output-dir", tmp_path / "full", "--run-name", "full")  # fmt: skip
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]  # noqa: E731
+    assert strip(read_metrics(folder)) == strip(read_metrics(tmp_path / "full" / "full"))
