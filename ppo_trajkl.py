@@ -68,6 +68,9 @@ class Args:
     """hidden layers of the value MLP (ReLU)"""
     adv_norm: Literal["trajectory", "batch"] = "trajectory"
     """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    obs_norm: Literal["per-env", "shared"] = "per-env"
+    """observation normalisation: a running mean/std per env (the authors' code: a gymnasium NormalizeObservation
+    wrapper per env), or one shared by the N envs; saved policies are evaluated with the envs' pooled statistics"""
     loss_scale: Literal["trajectory", "sample"] = "trajectory"
     """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
     code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
@@ -186,7 +189,7 @@ def main(args):
     envs.reset(seed=args.seed)  # seeds env i with seed + i; later resets continue each env's RNG
     max_steps = common.episode_limit(envs)
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
-    obs_rms = common.RunningMeanStd((obs_dim,))
+    obs_rms = common.RunningMeanStd((obs_dim,), num_envs=args.num_envs if args.obs_norm == "per-env" else None)
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
     policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
     value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)

@@ -1,6 +1,6 @@
 """RPO, Reflective Policy Optimization (Gan et al. 2024, ICML; not CleanRL's Robust Policy Optimization).
 
-Loss (`rpo_loss`, line 166): with the PPO-clip term L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on
+Loss (`rpo_loss`, line 169): with the PPO-clip term L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on
 consecutive steps (t, t+1) of one episode, the reflective term L1_t = min(r_t r_{t+1} A_{t+1}, clip(r_t, 1-eps,
 1+eps) clip(r_{t+1}, 1-eps1, 1+eps1) A_{t+1}), L = -sum_j [mean_t L0_t + beta mean_(t,t+1) L1_t]: each trajectory
 j's means, summed over the trajectories, as the paper's authors' code (`--loss-scale sample`: -[mean L0 + beta
@@ -66,6 +66,9 @@ class Args:
     """hidden layers of the value MLP (ReLU)"""
     adv_norm: Literal["trajectory", "batch"] = "trajectory"
     """normalise advantages within each trajectory (the authors' code) or across the batch (the paper's text)"""
+    obs_norm: Literal["per-env", "shared"] = "per-env"
+    """observation normalisation: a running mean/std per env (the authors' code: a gymnasium NormalizeObservation
+    wrapper per env), or one shared by the N envs; saved policies are evaluated with the envs' pooled statistics"""
     loss_scale: Literal["trajectory", "sample"] = "trajectory"
     """policy loss: summed over each trajectory's steps and averaged over the N trajectories (the authors'
     code, the scale Table 5's max-grad-norms were tuned on), or averaged over all samples"""
@@ -188,7 +191,7 @@ def main(args):
     envs.reset(seed=args.seed)  # seeds env i with seed + i; later resets continue each env's RNG
     max_steps = common.episode_limit(envs)
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
-    obs_rms = common.RunningMeanStd((obs_dim,))
+    obs_rms = common.RunningMeanStd((obs_dim,), num_envs=args.num_envs if args.obs_norm == "per-env" else None)
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
     policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
     value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)

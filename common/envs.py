@@ -166,21 +166,42 @@ def episode_limit(envs):
 
 
 class RunningMeanStd:
-    """Observation normaliser shared by all N envs: one running mean/var over every observation seen.
+    """Observation normaliser: a running mean/var, shared by all N envs (one statistic over every observation
+    seen) or, with num_envs = N, one per env, as the authors' code (one gymnasium NormalizeObservation wrapper
+    per env, with the same initial values and update).
 
-    `normalize` clips to [-clip, clip]. Set `frozen = True` to stop updating (evaluation).
+    `normalize` clips to [-clip, clip]. Set `frozen = True` to stop updating (evaluation). `pooled()`: one
+    shared normaliser of all the envs' observations (what a saved policy is evaluated with).
     `state_dict()` / `load_state_dict()` hold plain tensors, so a checkpoint loads with weights_only=True.
     """
 
-    def __init__(self, shape, clip=10.0, eps=1e-8):
-        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+    def __init__(self, shape, clip=10.0, eps=1e-8, num_envs=None):
+        self.per_env = num_envs is not None
+        shape = (num_envs, *shape) if self.per_env else shape
+        self.mean, self.var = np.zeros(shape), np.ones(shape)
+        self.count = np.full(num_envs, 1e-4) if self.per_env else 1e-4
         self.clip, self.eps, self.frozen = clip, eps, False
         self._scale = 1.0 / np.sqrt(self.var + eps)
 
-    def update(self, x):
-        """x: (B, *shape) raw observations; no-op when frozen or B == 0. Chan et al.'s parallel update,
-        written with few numpy calls: it runs once per env step."""
-        if self.frozen or len(x) == 0:
+    def update(self, x, live=None):
+        """x: (B, *shape) raw observations, one row per env (live: bool (B,), the envs whose episode goes on).
+        Shared: Chan et al.'s parallel update with the live rows, written with few numpy calls (it runs once
+        per env step). Per env: each env's row updates its own statistic, live or not, as a wrapper sees every
+        step of its env. No-op when frozen."""
+        if self.frozen:
+            return
+        if self.per_env:  # a batch of one per env: Chan's update with b_m2 = 0
+            total = self.count + 1
+            delta = x - self.mean
+            weight = (self.count / total)[:, None]
+            self.var = (self.var * self.count[:, None] + np.square(delta) * weight) / total[:, None]
+            self.mean = self.mean + delta / total[:, None]
+            self.count = total
+            self._scale = 1.0 / np.sqrt(self.var + self.eps)
+            return
+        if live is not None and not live.all():
+            x = x[live]
+        if len(x) == 0:
             return
         b_count = len(x)
         b_mean = x.mean(0)
@@ -195,14 +216,27 @@ class RunningMeanStd:
     def normalize(self, x):
         return np.clip((x - self.mean) * self._scale, -self.clip, self.clip).astype(np.float32)
 
+    def pooled(self):
+        """A shared normaliser with the statistics of every env's observations together (itself if shared)."""
+        if not self.per_env:
+            return self
+        pooled = RunningMeanStd(self.mean.shape[1:], self.clip, self.eps)
+        total = self.count.sum()
+        w = (self.count / total)[:, None]
+        pooled.mean = (w * self.mean).sum(0)
+        pooled.var = (w * (self.var + np.square(self.mean - pooled.mean))).sum(0)
+        pooled.count, pooled._scale = float(total), 1.0 / np.sqrt(pooled.var + self.eps)
+        return pooled
+
     def state_dict(self):
         return {
             "mean": torch.as_tensor(self.mean),
             "var": torch.as_tensor(self.var),
-            "count": torch.tensor(float(self.count), dtype=torch.float64),
-        }
+            "count": torch.as_tensor(self.count, dtype=torch.float64) if self.per_env
+            else torch.tensor(float(self.count), dtype=torch.float64),
+        }  # fmt: skip
 
     def load_state_dict(self, state):
         self.mean, self.var = state["mean"].numpy().copy(), state["var"].numpy().copy()
-        self.count = float(state["count"])
+        self.count = state["count"].numpy().copy() if self.per_env else float(state["count"])
         self._scale = 1.0 / np.sqrt(self.var + self.eps)

@@ -68,8 +68,9 @@ def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
     sent to the env. After the episodes, pi_old's mean, std and log-prob of every sample are recomputed by
     `agent.policy` in one torch pass, so that the update's ratios start at exactly 1.
     Gymnasium's vector env autoresets an env on the step after its episode ends; from an env's first
-    `done` on, its steps are padding (mask 0) and never join its trajectory. The normaliser is updated
-    with live envs' observations only. All envs are reset at the start, so one call = one batch.
+    `done` on, its steps are padding (mask 0) and never join its trajectory. A shared normaliser is updated
+    with live envs' observations only; a per-env one with every env's (see RunningMeanStd.update). All envs
+    are reset at the start, so one call = one batch.
     With a list `frames`, env 0's episode is appended to it as rendered images (the reset, then one per step);
     rendering changes no state, so the batch is the same with or without it.
     """
@@ -102,7 +103,7 @@ def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
             frames.append(envs.envs[0].render())
         rewards[t] = reward * alive
         lengths += alive
-        obs_rms.update(raw if alive.all() else raw[alive])
+        obs_rms.update(raw, alive)
         normed = obs_rms.normalize(raw)
         done = alive & (term | trunc)
         final_obs[done], terminated[done] = normed[done], term[done]

@@ -557,17 +557,19 @@ def eval_summary(returns, seed, checkpoint, **extra):
 
 
 def save_and_evaluate(run, args, agent, obs_rms):
-    """--save-model: model.pt with policy, value and observation statistics. --eval-episodes N: load it
+    """--save-model: model.pt with policy, value and observation statistics (pooled over the envs when they
+    were per env: what a single env is evaluated with). --eval-episodes N: load it
     back (torch.load(..., weights_only=True)) and evaluate the deterministic mean action with frozen
     statistics, writing eval.json into the run folder (and the mean into result.json)."""
     from common.rollout import evaluate
 
     if not (args.save_model or args.eval_episodes > 0):
         return
-    path = run.save_checkpoint({"agent": agent.state_dict(), "obs_rms": obs_rms.state_dict()})
+    path = run.save_checkpoint({"agent": agent.state_dict(), "obs_rms": obs_rms.pooled().state_dict()})
     if args.eval_episodes > 0:
         checkpoint = torch.load(path, weights_only=True)
         agent.load_state_dict(checkpoint["agent"])
+        obs_rms = obs_rms.pooled()
         obs_rms.load_state_dict(checkpoint["obs_rms"])
         seed = args.seed + EVAL_SEED_OFFSET
         returns, _ = evaluate(args.env_id, agent.policy, obs_rms, args.eval_episodes, seed=seed)

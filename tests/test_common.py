@@ -2,6 +2,7 @@
 
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -153,6 +154,41 @@ def test_early_stopping_inf_stops_nan_fails():
         common.kl_early_stopping(lambda: (math.nan, -theta), opt, delta=1.0, max_steps=10)
     with pytest.raises(FloatingPointError, match="policy loss"):
         common.kl_early_stopping(lambda: (0.0, theta * math.nan), opt, delta=1.0, max_steps=10)
+
+
+class Obs4(gym.Env):
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (4,), np.float64)  # as the authors' flattened DMC obs
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+def test_per_env_normaliser_is_the_authors_wrapper_per_env():
+    """The authors' code normalises with one gymnasium NormalizeObservation per env, clipped to +-10: feed both
+    the same stream of 4 envs' observations (each env's row every step, live or not) and compare every output.
+    A shared statistic, or rows taken from the wrong env, differ at the first step."""
+    from gymnasium.wrappers import NormalizeObservation
+
+    rng = np.random.default_rng(1)
+    wrappers = [NormalizeObservation(Obs4()) for _ in range(4)]
+    rms = common.RunningMeanStd((4,), num_envs=4)
+    scale, stream = np.array([1.0, 5.0, 0.1, 30.0]), []
+    for step in range(300):
+        x = rng.normal([[0.0], [1.0], [-2.0], [4.0]], 1.0, size=(4, 4)) * scale  # envs differ in their mean
+        stream.append(x)
+        live = rng.random(4) > 0.3  # a per-env statistic ignores it: a wrapper sees every step
+        rms.update(x, live)
+        ours = rms.normalize(x)
+        theirs = np.stack([np.clip(w.observation(row), -10, 10) for w, row in zip(wrappers, x)])
+        np.testing.assert_allclose(ours, theirs, rtol=1e-5, atol=1e-5, err_msg=f"step {step}")
+    for w, mean, var in zip(wrappers, rms.mean, rms.var):
+        np.testing.assert_allclose(mean, w.obs_rms.mean, rtol=1e-10)
+        np.testing.assert_allclose(var, w.obs_rms.var, rtol=1e-10)
+    # pooled: the statistics of all 4 x 300 observations together (up to the prior count of 1e-4 per env)
+    allx = np.concatenate(stream)
+    np.testing.assert_allclose(rms.pooled().mean, allx.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(rms.pooled().var, allx.var(0), rtol=1e-5)
+    other = common.RunningMeanStd((4,), num_envs=4)
+    other.load_state_dict(rms.state_dict())
+    np.testing.assert_array_equal(other.normalize(x), rms.normalize(x))
 
 
 def test_running_mean_std_matches_numpy_and_round_trips():

@@ -37,7 +37,7 @@ def run(tmp_path, monkeypatch, name, **fields):
     def recording_save(run, args, agent, obs_rms):
         with torch.no_grad():
             trained["means"] = agent.policy(OBS)[0].clone()
-        trained["rms"] = {k: v.clone() for k, v in obs_rms.state_dict().items()}
+        trained["rms"] = {k: v.clone() for k, v in obs_rms.pooled().state_dict().items()}  # per env: pooled
         trained["state"] = {k: v.clone() for k, v in agent.state_dict().items()}
         return real_save(run, args, agent, obs_rms)
 
