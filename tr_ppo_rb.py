@@ -98,6 +98,15 @@ class Args:
     """torch.use_deterministic_algorithms"""
     threads: int = 1
     """torch CPU threads (results are bit-identical only at the same count)"""
+    bf16: bool = False
+    """autocast the networks' matmuls to bfloat16 (CPUs with avx512_bf16 or amx_bf16 only); the outputs are cast back
+    to float32, so log-probs, ratios, KL estimates and losses stay float32 (README: the fast path)"""
+    compile: bool = False
+    """torch.compile the policy and value networks (forward and backward), before the first iteration: the compile
+    time is config.json's fast_path.compile_s, not in the timing columns"""
+    overlap_value: bool = False
+    """fit the value network of iteration i in a thread while batch i+1 is collected (needs --threads >= 2); the
+    next GAE waits for it. The same numbers as without it, timing apart"""
     quiet: bool = False
     """print no progress (a bar in a terminal, otherwise a line per iteration at most every 5 s)"""
     track: bool = False
@@ -188,17 +197,18 @@ def main(args):
     obs_dim, act_dim = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     obs_rms = common.RunningMeanStd((obs_dim,))
     agent = Agent(obs_dim, act_dim, args.policy_hidden_sizes, args.value_hidden_sizes)
+    fast_path = common.speed_up(agent, args)  # --bf16, --compile: the networks (compiled here, before the run)
     policy_optimizer = torch.optim.Adam(agent.policy_parameters(), lr=args.learning_rate, eps=args.adam_eps)
     value_optimizer = torch.optim.Adam(agent.critic.parameters(), lr=args.value_learning_rate, eps=args.adam_eps)
     state = dict(agent=agent, policy_optimizer=policy_optimizer, value_optimizer=value_optimizer, obs_rms=obs_rms)
 
-    with common.RunLogger(args, __file__, state, envs) as run:  # --resume: loads the checkpoint into state and envs
+    with common.RunLogger(args, __file__, state, envs, fast_path) as run:  # --resume: loads the checkpoint into state
         global_step = run.env_steps  # 0, or the checkpoint's
         for iteration in run.iterations(args.num_iterations):
             lr = common.warmup_lr(args.learning_rate, iteration, args.lr_warmup_iterations)
             value_warmup = args.lr_warmup_iterations if args.value_lr_warmup else 0  # the authors warm the policy only
             value_lr = common.warmup_lr(args.value_learning_rate, iteration, value_warmup)
-            policy_optimizer.param_groups[0]["lr"], value_optimizer.param_groups[0]["lr"] = lr, value_lr
+            policy_optimizer.param_groups[0]["lr"] = lr  # the value's: once the previous value fit is done
 
             # COLLECT TRAJECTORIES: N complete episodes, padded to the longest (T, N)
             start = time.perf_counter()
@@ -210,6 +220,7 @@ def main(args):
             rollout_s = time.perf_counter() - start
 
             # CALCULATE ADVANTAGE: GAE per trajectory, then the flat batch of M valid samples
+            run.wait_value_fit()  # --overlap-value: the previous value fit (then its row is written)
             start = time.perf_counter()
             with torch.no_grad():
                 values = agent.value(episodes.obs)  # (T, N)
@@ -241,11 +252,19 @@ def main(args):
             value_steps = policy_steps
             extra = {"rollback_frac": rollback.float().mean().item()}  # rolled back at the kept parameters
 
-            for _ in range(value_steps):
-                v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
-                common.check_finite("value loss", v_loss)
-                common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
-            update_s = time.perf_counter() - start
+            value_optimizer.param_groups[0]["lr"] = value_lr
+
+            def fit_value():
+                """The value steps on this batch, then the value loss after them."""
+                for _ in range(value_steps):
+                    v_loss = ((agent.value(b_obs) - b_returns) ** 2).mean()
+                    common.check_finite("value loss", v_loss)
+                    common.grad_step(value_optimizer, v_loss, args.value_max_grad_norm)
+                with torch.no_grad():
+                    return ((agent.value(b_obs) - b_returns) ** 2).mean().item()
+
+            value_fit = common.ValueFit(fit_value, background=args.overlap_value)  # a thread: beside the next rollout
+            update_s = time.perf_counter() - start  # run.log adds the value fit's time (in a thread: the wait for it)
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
             with torch.no_grad():
@@ -254,19 +273,17 @@ def main(args):
                 kl_k1, kl_k3 = common.traj_kl(logratio, b["traj"], args.num_envs)
                 kl_state = common.gaussian_kl(b["means"], b["stds"], newmean, newstd).mean().item()
                 clip_frac = ((logratio.exp() - 1).abs() > args.clip_coef).float().mean().item()
-                value_loss = ((agent.value(b_obs) - b_returns) ** 2).mean().item()
                 explained_var = 1 - (b_returns - b["values"]).var().item() / (b_returns.var().item() + 1e-8)
             run.log({
                 "iteration": iteration, "global_step": global_step,
                 "return_mean": episodes.returns.mean().item(), "return_min": episodes.returns.min().item(),
                 "return_max": episodes.returns.max().item(), "episode_length": episodes.lengths.float().mean().item(),
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
-                "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_loss,
+                "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_fit,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
                 "learning_rate": lr, "value_learning_rate": value_lr,
                 **common.clip_stats(grad_norms, args.max_grad_norm), **extra,
-                "sps": int(episodes.lengths.sum()) / (rollout_s + update_s),
-                "rollout_s": rollout_s, "update_s": update_s,
+                "sps": None, "rollout_s": rollout_s, "update_s": update_s,  # sps: by run.log, once value_fit is done
             })  # fmt: skip
 
         common.save_and_evaluate(run, args, agent, obs_rms)

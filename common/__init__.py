@@ -1,6 +1,7 @@
 """What every script shares and no reader needs to see to understand an algorithm (README: the scripts)."""
 
 from common.envs import PAPER_TASKS, RunningMeanStd, dmc_tasks, episode_limit, make_env, make_vec_env, parse_env_id
+from common.fast import cpu_supports_bf16, speed_up
 from common.rollout import (
     Episodes,
     collect_episodes,
@@ -14,6 +15,7 @@ from common.rollout import (
 )
 from common.run import (
     RunLogger,
+    ValueFit,
     check_common_args,
     check_finite,
     clip_stats,
@@ -31,7 +33,8 @@ __all__ = [
     "PAPER_TASKS", "RunningMeanStd", "dmc_tasks", "episode_limit", "make_env", "make_vec_env", "parse_env_id",
     "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_kl", "gaussian_logprob",
     "normalize_advantages", "numpy_actor",
-    "RunLogger", "check_common_args", "clip_stats", "check_finite", "grad_step", "load_agent", "require",
+    "cpu_supports_bf16", "speed_up",
+    "RunLogger", "ValueFit", "check_common_args", "clip_stats", "check_finite", "grad_step", "load_agent", "require",
     "save_and_evaluate", "seed_everything", "video_due", "warmup_lr",
     "StopReport", "kl_early_stopping", "scaling_delta", "traj_kl",
 ]  # fmt: skip

@@ -17,12 +17,14 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from importlib import metadata
 
 import numpy as np
 import torch
 
+from common import fast
 from common.envs import (
     get_env_rng_states,
     parse_env_id,
@@ -69,6 +71,15 @@ def check_common_args(args):
         except ImportError:
             require(False, '--capture-video needs imageio-ffmpeg: pip install -e ".[video]"')
     require(args.threads >= 1, f"--threads must be >= 1, got {args.threads}")
+    require(
+        not args.overlap_value or args.threads >= 2,
+        f"--overlap-value needs --threads >= 2 (the value fit runs beside the rollout), got --threads {args.threads}",
+    )
+    require(
+        not args.bf16 or fast.cpu_supports_bf16(),
+        "--bf16 needs a CPU with native bfloat16 matmuls (avx512_bf16 or amx_bf16 in /proc/cpuinfo); this one has "
+        "neither, and emulated bf16 is slower than fp32",
+    )
     for name in ("policy_hidden_sizes", "value_hidden_sizes"):
         sizes = getattr(args, name)
         require(all(h >= 1 for h in sizes), f"--{name.replace('_', '-')} must be positive, got {sizes}")
@@ -99,7 +110,9 @@ RUN_FILES = ("config.json", "metrics.csv", "result.json", "checkpoint.pt")
 OUTPUTS = (*RUN_FILES, "eval.json", "model.pt", "checkpoint.json", "events.out.tfevents.*", "*.tmp", "videos", "wandb")
 # Flags a resumed run may change: they do not change a number of the run (the budget does, so it may not).
 RESUME_FREE = {"quiet", "resume", "overwrite", "checkpoint_every", "output_dir", "exp_name", "capture_video",
-               "save_model", "eval_episodes", "track", "wandb_project", "wandb_entity"}  # fmt: skip
+               "save_model", "eval_episodes", "track", "wandb_project", "wandb_entity", "overlap_value"}  # fmt: skip
+# The state entries a value fit changes (the skeleton's names): with --overlap-value they are captured when it is done.
+FIT_STATE = ("agent", "value_optimizer")
 
 
 def holds_run(folder):
@@ -246,6 +259,41 @@ TB_TAGS = {
 PROGRESS_EVERY_S = 5.0  # without a terminal: at most one progress line per this many seconds
 
 
+class ValueFit:
+    """One iteration's value fit, `fn()` -> the value loss after it: run at once, or (background, --overlap-value)
+    in a thread while the next batch is collected. Put it in the row as "value_loss": run.log completes the row
+    when it is done (run.wait_value_fit(), before the next GAE, or at the end of the loop). Its numbers are the
+    same either way: the same operations at the same thread count, and nothing else touches the value network
+    or its optimiser until the wait."""
+
+    def __init__(self, fn, background=False):
+        self.background, self.loss, self.error, self.thread = background, None, None, None
+        self.start = time.perf_counter()
+        if background:
+            self.thread = threading.Thread(target=self._run, args=(fn,), name="value-fit", daemon=True)
+            self.thread.start()
+        else:
+            self._run(fn)
+
+    def _run(self, fn):
+        try:
+            with torch.enable_grad():  # grad mode is per thread; be explicit
+                self.loss = fn()
+        except BaseException as e:  # re-raised in the main thread by result()
+            self.error = e
+        self.seconds = time.perf_counter() - self.start
+
+    def result(self):
+        """(value loss, seconds the iteration spent on the fit: all of it when run at once, the wait in a thread)."""
+        waited = time.perf_counter()
+        if self.thread is not None:
+            self.thread.join()
+        waited = time.perf_counter() - waited
+        if self.error is not None:
+            raise self.error
+        return self.loss, waited if self.background else self.seconds
+
+
 def tb_tag(column):
     return TB_TAGS.get(column, f"algo/{column}")
 
@@ -278,6 +326,7 @@ class RunLogger:
         self.args, self.state, self.envs = args, state or {}, envs
         self.rows, self.iteration, self.env_steps, self.elapsed_before = [], 0, 0, 0.0
         self.start, self.result, self.eval_return, self.snapshot, self.written = time.time(), None, None, None, 0
+        self.pending = None  # --overlap-value: (row, its env steps, its partial snapshot, the ValueFit) until done
         if args.run_name is None:
             os.makedirs(args.output_dir, exist_ok=True)
             while True:  # a new name until the folder is new: two runs never share a default-named folder
@@ -357,8 +406,9 @@ class RunLogger:
             for path in glob.glob(os.path.join(glob.escape(self.dir), pattern)):
                 shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
 
-    def capture(self):
-        """Everything a resumed run needs, as of the iteration just logged (copies: training goes on)."""
+    def capture(self, skip=()):
+        """Everything a resumed run needs, as of the iteration just logged (copies: training goes on); the state
+        entries named in `skip` are left out (a value fit in progress: filled in when it is done)."""
         return {
             "algo": self.algo,
             "args": dataclasses.asdict(self.args),
@@ -366,7 +416,7 @@ class RunLogger:
             "env_steps": self.env_steps,
             "rows": list(self.rows),
             "wall_time_s": self.elapsed_before + time.time() - self.start,
-            "state": {name: copy.deepcopy(obj.state_dict()) for name, obj in self.state.items()},
+            "state": {name: copy.deepcopy(obj.state_dict()) for name, obj in self.state.items() if name not in skip},
             "rng": {
                 "torch": torch.get_rng_state(),
                 "numpy": plain_random_state(np.random.get_state()),
@@ -428,16 +478,44 @@ class RunLogger:
         while (self.env_steps < self.total) if self.by_steps else (self.iteration < num_iterations):
             self.iteration += 1
             yield self.iteration
+        self.wait_value_fit()  # the last row
 
     def log(self, row):
-        """One iteration's metrics: a metrics.csv row (columns fixed by the first row), TensorBoard."""
+        """One iteration's metrics: a metrics.csv row (columns fixed by the first row), TensorBoard.
+
+        row["value_loss"] may be a ValueFit: the row is completed with its loss, update_s grows by the fit's
+        time and sps is recomputed. Run at once, it is written now; in a background thread (--overlap-value), at
+        wait_value_fit(). The snapshot of the iteration is still taken now (RNGs, envs, observation statistics:
+        before the next rollout moves them), the networks and optimisers (FIT_STATE) once the fit is done."""
+        self.wait_value_fit()
+        steps = row["global_step"] - self.env_steps  # this batch's env steps
+        self.iteration, self.env_steps = row["iteration"], row["global_step"]
+        fit = row.get("value_loss")
+        if isinstance(fit, ValueFit) and fit.background:
+            self.pending = (row, steps, self.capture(skip=FIT_STATE), fit)
+        else:
+            self._write_row(row, steps, None)
+
+    def wait_value_fit(self):
+        """--overlap-value: wait for the value fit of the row logged last, then write that row (else nothing)."""
+        if self.pending is not None:
+            pending, self.pending = self.pending, None
+            self._write_row(*pending[:3])
+
+    def _write_row(self, row, steps, snapshot):
+        fit = row.get("value_loss")
+        if isinstance(fit, ValueFit):
+            now, self.iteration = self.iteration, row["iteration"]  # an error in the fit names its iteration
+            row["value_loss"], seconds = fit.result()
+            self.iteration = now
+            row["update_s"] += seconds
+            row["sps"] = steps / (row["rollout_s"] + row["update_s"])
         if self._csv is None:
             self._csv = csv.DictWriter(self._csv_file, fieldnames=list(row))
             self._csv.writeheader()
         self._csv.writerow(row)
         self._csv_file.flush()
         self.rows.append(row)
-        self.env_steps = row["global_step"]
         scalars = {tb_tag(k): v for k, v in row.items() if k not in ("iteration", "global_step")}
         for tag, value in scalars.items():
             self.tb.add_scalar(tag, value, row["global_step"])
@@ -445,9 +523,14 @@ class RunLogger:
             self.wandb.log({**scalars, "global_step": row["global_step"], "iteration": row["iteration"]})
         self.bar.set_postfix(ret=f"{row['return_mean']:.1f}", K=row["policy_steps"], refresh=False)
         self.bar.update(row["global_step"] - self.bar.n if self.by_steps else 1)
-        self.iteration = row["iteration"]
-        self.snapshot = self.capture()
-        if self.args.checkpoint_every and self.iteration % self.args.checkpoint_every == 0:
+        if snapshot is None:
+            snapshot = self.capture()
+        else:  # the fit's networks and optimiser now; the rest (RNGs, envs, statistics) as of the row's iteration
+            snapshot["rows"] = list(self.rows)
+            fitted = {n: copy.deepcopy(self.state[n].state_dict()) for n in FIT_STATE if n in self.state}
+            snapshot["state"].update(fitted)
+        self.snapshot = snapshot
+        if self.args.checkpoint_every and row["iteration"] % self.args.checkpoint_every == 0:
             self.write_checkpoint()
         self._progress_line(row)
 
@@ -525,6 +608,12 @@ class RunLogger:
         return self
 
     def __exit__(self, exc_type, exc, tb):
+        if self.pending is not None:  # a row whose value fit was in progress: complete it as without --overlap-value
+            try:
+                self.wait_value_fit()
+            except Exception:  # the fit failed too; the error being handled is the one reported
+                if exc_type is None:
+                    raise
         if exc_type is None:
             if self.result is None:
                 self.finish(completed=True)
