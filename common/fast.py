@@ -50,6 +50,8 @@ def speed_up(agent, args):
     {} when both flags are off (the agent untouched), else {"fast_path": {"bf16", "compile", "compile_s"}}."""
     if not (args.bf16 or args.compile):
         return {}
+    if args.compile:  # one process may build several agents (scripts/benchmark.py, tests): each closure would be a
+        torch._dynamo.reset()  # recompilation of the same code, and after 8 dynamo falls back to eager
     agent.policy = fast_forward(agent.policy, args.bf16, args.compile)
     agent.value = fast_forward(agent.value, args.bf16, args.compile)
     start = time.perf_counter()

@@ -89,9 +89,10 @@ def test_bf16_outputs_are_float32_and_the_losses_close_to_fp32():
     assert kl[1] == pytest.approx(kl_ref[1], rel=0.05, abs=0.05)  # k3, summed over 500 steps per trajectory
     grads = torch.autograd.grad(loss + v_loss, list(agent.parameters()))
     assert all(torch.isfinite(g).all() for g in grads)
-    # the rollout's (T, N) shape and the flat batch give the same outputs row for row
+    # the rollout's (T, N) batch (time-major) and the flat trajectory-major batch give the same outputs row for row
     with torch.no_grad():
-        assert torch.equal(policy(obs.view(500, 4, 17))[0].reshape(-1, 6), policy(obs)[0])
+        rollout = policy(obs.view(4, 500, 17).transpose(0, 1))[0]  # (T, N, act_dim)
+        assert torch.equal(rollout.transpose(0, 1).reshape(-1, 6), policy(obs)[0])
 
 
 def test_compile_matches_eager_in_fp32():
