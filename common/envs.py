@@ -237,6 +237,9 @@ class RunningMeanStd:
         }  # fmt: skip
 
     def load_state_dict(self, state):
+        if (state["mean"].dim() == 2) != self.per_env:
+            kind = "per-env" if state["mean"].dim() == 2 else "shared"
+            raise ValueError(f"the statistics are a {kind} normaliser's (--obs-norm {kind})")
         self.mean, self.var = state["mean"].numpy().copy(), state["var"].numpy().copy()
         self.count = state["count"].numpy().copy() if self.per_env else float(state["count"])
         self._scale = 1.0 / np.sqrt(self.var + self.eps)

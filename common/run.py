@@ -147,6 +147,9 @@ def check_run_folder(args):
         except Exception as e:  # a checkpoint is only replaced whole, so this is a foreign or damaged file
             raise SystemExit(f"error: --resume: {path} is not a readable checkpoint ({type(e).__name__})") from None
         now = dataclasses.asdict(args)
+        # a flag the script gained after the checkpoint was written matches at its default value
+        defaults = {f.name: f.default for f in dataclasses.fields(args)}
+        saved = {**{k: defaults[k] for k in now.keys() - saved.keys() if k in defaults}, **saved}
         differ = sorted(k for k in now.keys() | saved.keys() if k not in RESUME_FREE and now.get(k) != saved.get(k))
         require(
             not differ,
@@ -446,7 +449,10 @@ class RunLogger:
         if checkpoint["algo"] != self.algo:
             raise SystemExit(f"error: --resume: the checkpoint is from {checkpoint['algo']}.py, not {self.algo}.py")
         for name, obj in self.state.items():
-            obj.load_state_dict(checkpoint["state"][name])
+            try:
+                obj.load_state_dict(checkpoint["state"][name])
+            except (ValueError, RuntimeError, KeyError) as e:  # e.g. another network size than the flags say
+                raise SystemExit(f"error: --resume: the checkpoint's {name} does not fit this run: {e}") from None
         torch.set_rng_state(checkpoint["rng"]["torch"])
         np.random.set_state(random_state_from_plain(checkpoint["rng"]["numpy"]))
         random.setstate(checkpoint["rng"]["python"])

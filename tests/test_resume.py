@@ -148,6 +148,10 @@ def test_resume_refuses_another_config_and_names_the_flags(runs_dir):
     assert "Traceback" not in proc.stderr and read_metrics(folder) == before  # nothing touched
     proc = run_script("ppo_trajkl.py", *args(script, runs_dir, "cut"), "--resume", check=False)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    # a checkpoint written before the script had a flag matches it at the flag's default
+    saved = torch.load(folder / "checkpoint.pt", weights_only=True)
+    del saved["args"]["bf16"]
+    torch.save(saved, folder / "checkpoint.pt")
     # budget-free flags may change: --quiet off, --checkpoint-every, --exp-name
     run_script(script, *[a for a in args(script, runs_dir, "cut") if a != "--quiet"], "--resume",
                "--checkpoint-every", "1", "--exp-name", "x")  # fmt: skip

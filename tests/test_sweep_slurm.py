@@ -6,13 +6,10 @@ The requeue tests take minutes each: SLURM signals a task at its time limit in s
 holds a requeued task for a while before it starts it again.
 """
 
-import os
 import re
-import subprocess
-import sys
 
 import pytest
-from conftest import ROOT, read_json
+from conftest import read_json
 from slurm_cluster import SlurmCluster, missing
 from test_sweep import TINY_RUN, sh, snapshot
 from test_sweep_faults import make_repo, run
@@ -89,31 +86,6 @@ def test_an_output_dir_with_spaces_quotes_and_hashes_reaches_sbatch_intact(clust
     assert (out / "slurm" / f"{job}_0.out").exists(), sorted(p.name for p in (out / "slurm").iterdir())
 
 
-def test_a_task_at_its_time_limit_requeues_and_completes_from_its_checkpoint(cluster, tmp_path):
-    repo = make_repo(tmp_path)
-    """About 2-3 minutes: a 1-minute limit, signalled 40 s before it, on a run of 70 one-second iterations."""
-    out = tmp_path / "sweep"
-    run_dir = out / "cartpole-balance__fake_algo__1"
-    fake_submit(cluster, repo, out, "--time", "1", "--signal-seconds", "40",
-                extra=["--num-iterations", "70", "--sleep", "1"])  # fmt: skip
-    cluster.wait_jobs_done(timeout=400)
-    log = (run_dir / "run.log").read_text()
-    assert read_json(run_dir / "result.json")["completed"] is True, log + cluster.logs()
-    attempts = log.split("=== run_one 20")[1:]
-    assert len(attempts) >= 2 and " --resume" in attempts[-1] and " --overwrite" not in log, log
-    assert sum(line.startswith("iter ") for line in log.splitlines()) <= 70 + len(attempts)  # no restart from 1
-    slurm_out = next((out / "slurm").glob("*.out")).read_text()
-    assert "requeueing job" in slurm_out, slurm_out
-
-
-def _scripts_checkpoint():
-    """Whether the algorithm scripts have issue 11's checkpoints (--checkpoint-every, --resume)."""
-    proc = subprocess.run([sys.executable, str(ROOT / "ppo_baseline.py"), "--help"], capture_output=True, text=True,
-                          env={**os.environ, "COLUMNS": "200"}, timeout=120)  # fmt: skip
-    return "--checkpoint-every" in proc.stdout and "--resume" in proc.stdout
-
-
-@pytest.mark.skipif(not _scripts_checkpoint(), reason="needs the scripts' --resume and --checkpoint-every (issue 11)")
 def test_a_real_run_at_its_time_limit_requeues_and_completes_from_its_checkpoint(cluster, tmp_path):
     """ppo_baseline.py itself (a few minutes): a 1-minute limit, signalled 40 s before it, checkpoints every
     iteration; the run ends completed, resumed at least once, with every iteration once in metrics.csv."""
@@ -126,7 +98,10 @@ def test_a_real_run_at_its_time_limit_requeues_and_completes_from_its_checkpoint
     log = (run_dir / "run.log").read_text()
     assert read_json(run_dir / "result.json")["completed"] is True, log[-3000:] + cluster.logs()
     attempts = log.split("=== run_one 20")[1:]
-    assert len(attempts) >= 2 and " --resume" in attempts[-1], log[-3000:]
+    assert len(attempts) >= 2 and " --resume" in attempts[-1] and " --overwrite" not in log, log[-3000:]
     iterations = [row.split(",")[0] for row in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
     assert iterations == [str(i) for i in range(1, 61)]
     assert not (run_dir / "checkpoint.pt").exists()
+    slurm_out = next((out / "slurm").glob("*.out")).read_text()
+    assert "requeueing job" in slurm_out, slurm_out
+    print(slurm_out, *(a.splitlines()[0] for a in attempts), sep="\n")  # for the record (pytest -s)
