@@ -65,8 +65,8 @@ def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
     agent: the scripts' Agent (`actor_mean`, `actor_logstd`, and `policy(obs) -> (mean, std)` in torch).
     Acting uses `numpy_actor`; actions are sampled from the Gaussian with a numpy generator seeded from
     torch's global RNG (so --seed fixes them), stored unclipped, and clipped to the action bounds only when
-    sent to the env. After the episodes, pi_old's mean, std and log-prob of every sample are recomputed by
-    `agent.policy` in one torch pass, so that the update's ratios start at exactly 1.
+    sent to the env. After the episodes, pi_old's mean, std and log-prob of every valid sample are recomputed by
+    `agent.policy` in one torch pass over the update's flat batch, so that its ratios start at exactly 1.
     Gymnasium's vector env autoresets an env on the step after its episode ends; from an env's first
     `done` on, its steps are padding (mask 0) and never join its trajectory. A shared normaliser is updated
     with live envs' observations only; a per-env one with every env's (see RunningMeanStd.update). All envs
@@ -111,13 +111,21 @@ def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
         next_obs = normed
         t += 1
     obs, actions, lengths = torch.from_numpy(obs[:t]), torch.from_numpy(actions[:t]), torch.from_numpy(lengths)
-    with torch.no_grad():
-        means, stds = agent.policy(obs)  # (T, N, act_dim) each, in one batched pass
-        logprobs = gaussian_logprob(means, stds, actions)
     mask = (torch.arange(t).unsqueeze(1) < lengths).float()  # (T, N)
+    # pi_old of the valid samples in one pass over exactly the rows, in the order, that `flatten` gives the update
+    # (trajectory-major): a matmul's rounding may depend on the batch's shape, and the first ratio must be exactly 1
+    valid = mask.T.bool()  # (N, T)
+    with torch.no_grad():
+        flat_means, flat_stds = agent.policy(obs.transpose(0, 1)[valid])  # (M, act_dim) each
+        flat_logprobs = gaussian_logprob(flat_means, flat_stds, actions.transpose(0, 1)[valid])  # (M,)
+    means, stds = torch.zeros(n, t, act_dim), torch.ones(n, t, act_dim)  # padding: mean 0, std 1
+    means[valid], stds[valid] = flat_means, flat_stds
+    logprobs = gaussian_logprob(means, stds, actions.transpose(0, 1))  # (N, T); the valid ones as the update's:
+    logprobs[valid] = flat_logprobs
+    means, stds, logprobs = (x.transpose(0, 1).contiguous() for x in (means, stds, logprobs))  # (T, N, ...)
     rewards = torch.from_numpy(rewards[:t])
     return Episodes(
-        obs, actions, logprobs, means, stds.contiguous(), rewards, mask,
+        obs, actions, logprobs, means, stds, rewards, mask,
         lengths, torch.from_numpy(terminated), torch.from_numpy(final_obs), rewards.sum(0),
     )  # fmt: skip
 

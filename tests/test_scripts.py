@@ -105,11 +105,12 @@ def test_ctrl_c_or_sigterm_leaves_a_readable_run_folder(sig, runs_dir):
     cmd = [sys.executable, str(ROOT / "ppo_trajkl.py"), *TINY, "--num-iterations", "100", "--output-dir", str(runs_dir)]
     proc = subprocess.Popen([*cmd, "--run-name", "r"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     metrics = runs_dir / "r" / "metrics.csv"
-    deadline = time.time() + 120
-    while time.time() < deadline and not (metrics.exists() and len(read_metrics(runs_dir / "r")) >= 2):
+    deadline = time.time() + 600  # a loaded machine (CI beside sweeps) took over 120 s for 2 rows
+    while not (metrics.exists() and len(read_metrics(runs_dir / "r")) >= 2):
+        assert time.time() < deadline and proc.poll() is None, "no 2 rows"
         time.sleep(0.2)
     proc.send_signal(sig)
-    _, stderr = proc.communicate(timeout=60)
+    _, stderr = proc.communicate(timeout=180)
     assert proc.returncode == 130, stderr
     result = read_json(runs_dir / "r" / "result.json")
     assert result["completed"] is False and result["error"].startswith("interrupted at iteration")

@@ -66,11 +66,16 @@ LEARNING_RUNS = [(script, 1) for script in SCRIPTS] + [("alphappo.py", 2)]
 
 
 @pytest.mark.slow
+# The learning floors were measured with the normaliser shared by the N envs (--obs-norm shared), which these tests
+# keep. Per env (the authors' code, the default), each env's statistics come from its own few short episodes, and
+# InvertedPendulum learns much more slowly at this budget: ppo_baseline seed 1, N = 8, mean return at iteration 25
+# 804 shared against 24 per env (per env without the padding steps: 69). The DMC learning test runs the default.
 @pytest.mark.parametrize("script,seed", LEARNING_RUNS)
 def test_learns_inverted_pendulum(script, seed, runs_dir):
     run_script(
         script, "--env-id", "InvertedPendulum-v5", "--num-envs", "8", "--num-iterations", "25",
         "--lr-warmup-iterations", "0", "--seed", seed, "--quiet", "--output-dir", runs_dir, "--run-name", "r",
+        "--obs-norm", "shared",
     )  # fmt: skip
     returns = [float(r["return_mean"]) for r in read_metrics(runs_dir / "r")]
     first, last = returns[0], sum(returns[-3:]) / 3
