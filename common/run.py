@@ -282,7 +282,7 @@ class ValueFit:
         try:
             with torch.enable_grad():  # grad mode is per thread; be explicit
                 self.loss = fn()
-        except BaseException as e:  # re-raised in the main thread by result()
+        except Exception as e:  # re-raised in the main thread by result(); a Ctrl-C (main thread only) stops at once
             self.error = e
         self.seconds = time.perf_counter() - self.start
 

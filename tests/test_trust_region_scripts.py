@@ -237,3 +237,27 @@ def test_tr_ppo_rb_rollback_frac_is_the_rules_fraction_at_the_kept_parameters(tm
         assert float(row["rollback_frac"]) == pytest.approx(expected, rel=1e-6), (row["rollback_frac"], expected)
         fracs.append(float(row["rollback_frac"]))
     assert len(fracs) == 2 and all(0.005 < f < 0.5 for f in fracs), fracs
+
+
+def test_the_first_ratio_of_every_update_is_exactly_one(tmp_path, monkeypatch):
+    """pi_old is computed on the update's own flat batch: at the first pass of every update r = 1 bit for bit.
+    Computed on the rollout's (T, N) batch instead, this run's second update started at |r - 1| = 6e-8 (a matmul's
+    rounding depends on the batch's shape), which moved SPU's stop."""
+    import spu
+
+    first, real_loss = [], spu.spu_loss
+
+    def recording_loss(ratio, *a):
+        if len(first) < len(read_rows()) + 1:
+            first.append((ratio.detach() - 1).abs().max().item())
+        return real_loss(ratio, *a)
+
+    def read_rows():
+        path = tmp_path / "r" / "metrics.csv"
+        return read_metrics(tmp_path / "r") if path.exists() else []
+
+    monkeypatch.setattr(spu, "spu_loss", recording_loss)
+    args = spu.Args(env_id="InvertedPendulum-v5", num_envs=2, num_iterations=4, delta=0.005, output_dir=str(tmp_path),
+                    run_name="r", quiet=True)  # fmt: skip
+    spu.main(args)
+    assert len(first) == 4 and first == [0.0] * 4, first
