@@ -268,8 +268,8 @@ def main(args):
                 with torch.no_grad():
                     return ((agent.value(b_obs) - b_returns) ** 2).mean().item()
 
+            update_s = time.perf_counter() - start  # run.log adds the value fit's time below (in a thread: the wait)
             value_fit = common.ValueFit(fit_value, background=args.overlap_value)  # a thread: beside the next rollout
-            update_s = time.perf_counter() - start  # run.log adds the value fit's time (in a thread: the wait for it)
 
             # LOGGING: what the update did, measured on the whole batch at the final parameters
             with torch.no_grad():

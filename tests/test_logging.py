@@ -155,3 +155,29 @@ def test_track_logs_against_global_step(tmp_path, monkeypatch):
     assert ("*", {"step_metric": "global_step"}) in calls["define"]
     assert [d["global_step"] for d in calls["log"]] == [2000, 4000]
     assert calls["log"][0]["charts/episodic_return"] == 10.0 and calls["log"][0]["algo/kl_traj"] == 0.5
+
+
+ALL_SCRIPTS = ["ppo_trajkl", "ppo_baseline", "espo", "trpo", "tr_ppo_rb", "spo", "rpo", "alphappo", "spu"]
+
+
+@pytest.mark.parametrize("name", ALL_SCRIPTS)
+def test_timing_columns_count_the_value_fit_once(name, tmp_path, monkeypatch):
+    """Every value fit made 0.5 s slower: rollout_s + update_s over the rows holds those seconds once, and the rows
+    (disjoint stretches of the run) add up to no more than result.json's wall time. Timed twice, they would not."""
+    import time
+
+    import tyro
+
+    script = importlib.import_module(name)
+
+    class SlowFit(common.run.ValueFit):
+        def __init__(self, fn, background=False):
+            super().__init__(lambda: (time.sleep(0.5), fn())[1], background)
+
+    monkeypatch.setattr(common, "ValueFit", SlowFit)
+    script.main(tyro.cli(script.Args, args=[*TINY, "--output-dir", str(tmp_path), "--run-name", "r"]))
+    rows, wall = read_metrics(tmp_path / "r"), read_json(tmp_path / "r" / "result.json")["wall_time_s"]
+    timed = sum(float(r["rollout_s"]) + float(r["update_s"]) for r in rows)
+    assert len(rows) == 2 and 1.0 <= timed <= wall
+    for r in rows:  # 2 episodes of 1000 steps a batch
+        assert float(r["sps"]) == pytest.approx(2000 / (float(r["rollout_s"]) + float(r["update_s"])))
