@@ -15,6 +15,7 @@ DOCUMENTED_COLUMNS = [
     "iteration", "global_step", "return_mean", "return_min", "return_max", "policy_steps", "kl_traj", "kl_state",
     "clip_frac", "policy_loss", "value_loss", "explained_variance", "learning_rate", "sps", "rollout_s", "update_s",
 ]  # fmt: skip
+ALGOS = ["ppo_trajkl", "ppo_baseline", "espo", "trpo", "tr_ppo_rb", "spo", "rpo", "alphappo", "spu"]  # the nine scripts
 TINY = ["--env-id", "cartpole-balance", "--num-envs", "2", "--num-iterations", "2", "--quiet"]
 
 

@@ -8,9 +8,9 @@ import sys
 
 import pytest
 import tyro
-from conftest import ROOT
+from conftest import ALGOS, ROOT
 
-SCRIPTS = ["ppo_trajkl", "ppo_baseline", "espo", "trpo", "tr_ppo_rb", "spo", "rpo", "alphappo", "spu"]
+SCRIPTS = ALGOS
 TOOLS = sorted(p.name for p in (ROOT / "scripts").iterdir() if p.suffix in (".py", ".sh"))
 LIBRARIES = {"reproduce_lib.sh", "sweep_lib.sh", "search_spaces.py"}  # sourced or imported, no command line
 SUBCOMMANDS = {"sweep_state.py": ["grid", "check", "pending", "record", "report", "name", "next", "seeds"]}

@@ -6,10 +6,12 @@ import importlib.util
 import os
 import re
 import sys
+import time
 import types
 
 import pytest
-from conftest import ROOT, TINY, read_json, read_metrics, run_script
+import tyro
+from conftest import ALGOS, ROOT, TINY, read_json, read_metrics, run_script
 
 import common.run
 from common.run import RunLogger
@@ -157,17 +159,10 @@ def test_track_logs_against_global_step(tmp_path, monkeypatch):
     assert calls["log"][0]["charts/episodic_return"] == 10.0 and calls["log"][0]["algo/kl_traj"] == 0.5
 
 
-ALL_SCRIPTS = ["ppo_trajkl", "ppo_baseline", "espo", "trpo", "tr_ppo_rb", "spo", "rpo", "alphappo", "spu"]
-
-
-@pytest.mark.parametrize("name", ALL_SCRIPTS)
+@pytest.mark.parametrize("name", ALGOS)
 def test_timing_columns_count_the_value_fit_once(name, tmp_path, monkeypatch):
     """Every value fit made 0.5 s slower: rollout_s + update_s over the rows holds those seconds once, and the rows
     (disjoint stretches of the run) add up to no more than result.json's wall time. Timed twice, they would not."""
-    import time
-
-    import tyro
-
     script = importlib.import_module(name)
 
     class SlowFit(common.run.ValueFit):
