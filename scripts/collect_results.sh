@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Copy the small files of a sweep's run folders into a results folder that can be committed. See --help.
+# Copy the small files of a sweep's run folders into a results folder that can be committed (with --checkpoints,
+# also what an unfinished run needs to resume on another machine). See --help.
 set -euo pipefail
 
 usage() {
     cat <<EOF
-usage: scripts/collect_results.sh RUNS_DIR RESULTS_DIR
+usage: scripts/collect_results.sh [--checkpoints] RUNS_DIR RESULTS_DIR
 
 Copies config.json, result.json and metrics.csv of every run folder below RUNS_DIR (a folder holding
 config.json) to RESULTS_DIR/runs/<run folder name>/: no checkpoints, event files or logs. A run still in
@@ -13,26 +14,45 @@ regenerates the tables and figures from the copies alone (needs pip install -e "
 
   \${PYTHON:-python} scripts/aggregate.py RESULTS_DIR/runs --out RESULTS_DIR/analysis
 
+  --checkpoints       also copy checkpoint.pt, checkpoint.json and run.log of every run not completed, so
+                      that RESULTS_DIR carries a sweep to another machine: copy RESULTS_DIR/runs there as the
+                      sweep's --output-dir and re-run the sweep; its runs resume from their checkpoints
+                      (TensorBoard event files stay behind: a resumed run's curves start at its checkpoint,
+                      metrics.csv keeps every row). When no run is completed yet, no tables are made.
   -h, --help          this text
 
-Re-running it refreshes the copies. Exit status: aggregate.py's, or 2 on bad arguments.
+Re-running it refreshes the copies (and removes a carried checkpoint once its run has completed, or when run
+without --checkpoints). Exit status: aggregate.py's, or 2 on bad arguments.
 EOF
 }
 
 [[ "${1:-}" == -h || "${1:-}" == --help ]] && { usage; exit 0; }
+checkpoints=0
+[[ "${1:-}" == --checkpoints ]] && { checkpoints=1; shift; }
 [[ $# -eq 2 ]] || { usage >&2; exit 2; }
 RUNS="$1" RESULTS="$2"
 [[ -d "$RUNS" ]] || { echo "error: RUNS_DIR '$RUNS' is not a folder" >&2; exit 2; }
 
-count=0
+count=0 completed=0 carried=0
 while IFS= read -r -d '' config; do
     run="$(dirname "$config")"
     dest="$RESULTS/runs/$(basename "$run")"
     mkdir -p "$dest"
-    for f in config.json result.json metrics.csv; do
-        if [[ -f "$run/$f" ]]; then cp "$run/$f" "$dest/$f"; else rm -f "$dest/$f"; fi
+    wanted=(config.json result.json metrics.csv)
+    if grep -qs '"completed": true' "$run/result.json"; then
+        completed=$((completed + 1))
+    elif [[ $checkpoints -eq 1 && -f "$run/checkpoint.pt" ]]; then
+        wanted+=(checkpoint.pt checkpoint.json run.log)
+        carried=$((carried + 1))
+    fi
+    for f in config.json result.json metrics.csv checkpoint.pt checkpoint.json run.log; do
+        if [[ " ${wanted[*]} " == *" $f "* && -f "$run/$f" ]]; then cp "$run/$f" "$dest/$f"; else rm -f "$dest/$f"; fi
     done
     count=$((count + 1))
 done < <(find "$RUNS" -name config.json -not -path "*/analysis/*" -print0 | sort -z)
-echo "copied $count run folder(s) from $RUNS to $RESULTS/runs"
+echo "copied $count run folder(s) from $RUNS to $RESULTS/runs ($completed completed, $carried with their checkpoint)"
+if [[ $checkpoints -eq 1 ]] && ! grep -qs '"completed": true' "$RESULTS"/runs/*/result.json; then
+    echo "no run in $RESULTS/runs is completed yet: no tables made"
+    exit 0
+fi
 exec "${PYTHON:-python}" "$(dirname "${BASH_SOURCE[0]}")/aggregate.py" "$RESULTS/runs" --out "$RESULTS/analysis"

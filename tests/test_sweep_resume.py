@@ -1,9 +1,11 @@
 """A sweep whose run is killed mid-way (kill -9 of its python, as the OOM killer does) and re-run resumes the run
 from its checkpoint instead of starting it again: the iterations run in total, counted in the TensorBoard event
-files of both attempts, are those of the first attempt plus the rest after the checkpoint."""
+files of both attempts, are those of the first attempt plus the rest after the checkpoint. A sweep stopped on one
+machine and carried to another by collect_results.sh --checkpoints finishes there."""
 
 import glob
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -65,8 +67,49 @@ def test_a_killed_run_is_resumed_by_the_next_sweep(tmp_path):
     assert proc.returncode == 0, output
     assert read_json(folder / "result.json")["completed"] is True and len(read_metrics(folder)) == ITERATIONS
     assert iterations_run(folder) == killed_at + ITERATIONS - checkpoint < killed_at + ITERATIONS, output
-    # and the run is the uninterrupted run, bit for bit
+    assert_uninterrupted(folder, tmp_path)
+
+
+def assert_uninterrupted(folder, tmp_path):
+    """The run in `folder` is the same run uninterrupted, bit for bit (timing apart)."""
     run_script("ppo_baseline.py", "--env-id", "cartpole-balance", "--seed", "1", *RUN, "--quiet", "--threads", "1",
                "--output-dir", tmp_path / "full", "--run-name", "full")  # fmt: skip
     strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]  # noqa: E731
     assert strip(read_metrics(folder)) == strip(read_metrics(tmp_path / "full" / "full"))
+
+
+def collect(runs, results):
+    cmd = ["bash", str(ROOT / "scripts" / "collect_results.sh"), "--checkpoints", str(runs), str(results)]
+    proc = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_a_sweep_stopped_here_and_carried_by_collect_results_finishes_in_another_folder(tmp_path):
+    out, results = tmp_path / "here", tmp_path / "results"
+    proc = sweep(out)
+    deadline = time.time() + 300
+    while not ((out / NAME / "checkpoint.json").exists() and len(read_metrics(out / NAME)) > EVERY):
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.terminate()  # the sweep stops its run, which checkpoints its last iteration
+    proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    stopped_at = read_json(out / NAME / "checkpoint.json")["iteration"]
+    assert "no tables made" in collect(out, results)
+    carried = results / "runs" / NAME
+    assert {p.name for p in carried.iterdir()} == {"config.json", "result.json", "metrics.csv", "checkpoint.pt",
+                                                   "checkpoint.json", "run.log"}  # fmt: skip
+    shutil.rmtree(out)  # nothing is left on the first machine
+
+    there = tmp_path / "there"
+    shutil.copytree(results / "runs", there)
+    proc = sweep(there)
+    output = proc.communicate(timeout=600)[0]
+    assert proc.returncode == 0, output
+    assert f"resumed at iteration {stopped_at}" in (there / NAME / "run.log").read_text()
+    assert read_json(there / NAME / "result.json")["completed"] is True
+    assert_uninterrupted(there / NAME, tmp_path)
+    collect(there, results)  # the completed run replaces its carried checkpoint, and the tables are made
+    assert sorted(p.name for p in carried.iterdir()) == ["config.json", "metrics.csv", "result.json"]
+    assert "| cartpole-balance |" in (results / "analysis" / "table.md").read_text()
