@@ -31,6 +31,8 @@ checkpoints=0
 [[ "${1:-}" == --checkpoints ]] && { checkpoints=1; shift; }
 [[ $# -eq 2 ]] || { usage >&2; exit 2; }
 RUNS="$1" RESULTS="$2"
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)" PY="${PYTHON:-python}"
+completed() { "$PY" "$HERE/sweep_state.py" check "$1" >/dev/null; }  # the sweeps' own test of a run folder
 [[ -d "$RUNS" ]] || { echo "error: RUNS_DIR '$RUNS' is not a folder" >&2; exit 2; }
 
 count=0 completed=0 carried=0
@@ -39,7 +41,7 @@ while IFS= read -r -d '' config; do
     dest="$RESULTS/runs/$(basename "$run")"
     mkdir -p "$dest"
     wanted=(config.json result.json metrics.csv)
-    if grep -qs '"completed": true' "$run/result.json"; then
+    if completed "$run"; then
         completed=$((completed + 1))
     elif [[ $checkpoints -eq 1 && -f "$run/checkpoint.pt" ]]; then
         wanted+=(checkpoint.pt checkpoint.json run.log)
@@ -51,8 +53,9 @@ while IFS= read -r -d '' config; do
     count=$((count + 1))
 done < <(find "$RUNS" -name config.json -not -path "*/analysis/*" -print0 | sort -z)
 echo "copied $count run folder(s) from $RUNS to $RESULTS/runs ($completed completed, $carried with their checkpoint)"
-if [[ $checkpoints -eq 1 ]] && ! grep -qs '"completed": true' "$RESULTS"/runs/*/result.json; then
-    echo "no run in $RESULTS/runs is completed yet: no tables made"
-    exit 0
+if [[ $checkpoints -eq 1 ]]; then
+    any=0
+    for dest in "$RESULTS"/runs/*/; do completed "$dest" && { any=1; break; }; done
+    [[ $any -eq 1 ]] || { echo "no run in $RESULTS/runs is completed yet: no tables made"; exit 0; }
 fi
-exec "${PYTHON:-python}" "$(dirname "${BASH_SOURCE[0]}")/aggregate.py" "$RESULTS/runs" --out "$RESULTS/analysis"
+exec "$PY" "$HERE/aggregate.py" "$RESULTS/runs" --out "$RESULTS/analysis"
