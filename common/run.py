@@ -2,6 +2,7 @@
 TensorBoard, result.json, model.pt, checkpoint.pt), kept readable when a run crashes or is interrupted,
 and resumable from its checkpoint bit for bit."""
 
+import contextlib
 import copy
 import csv
 import dataclasses
@@ -224,13 +225,34 @@ def _write_json(path, obj):
     os.replace(tmp, path)
 
 
+_DEFERRED = {"depth": 0, "signum": None}  # _signals_deferred(): nesting depth, the signal that came meanwhile
+
+
 def _interrupt(signum, frame):
     """SIGTERM (kill, timeout, a SLURM time limit) and SIGINT end a run as Ctrl-C does: a readable, incomplete
     folder. The first disarms both, so that a second (on a SLURM time limit the script gets SIGTERM, then the
-    SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json."""
+    SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json. Inside _signals_deferred()
+    the stop waits for the end of the block."""
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, _ignore)
+    if _DEFERRED["depth"]:
+        _DEFERRED["signum"] = signum
+        return
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """A SIGTERM or SIGINT inside the block stops the run at its end: a metrics.csv row and the snapshot of its
+    iteration (what the checkpoint at the stop saves) change together, so the checkpoint is of the last row."""
+    _DEFERRED["depth"] += 1
+    try:
+        yield
+    finally:
+        _DEFERRED["depth"] -= 1
+    if _DEFERRED["depth"] == 0 and _DEFERRED["signum"] is not None:
+        signum, _DEFERRED["signum"] = _DEFERRED["signum"], None
+        raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def _ignore(signum, frame):
@@ -494,13 +516,14 @@ class RunLogger:
         wait_value_fit(). The snapshot of the iteration is still taken now (RNGs, envs, observation statistics:
         before the next rollout moves them), the networks and optimisers (FIT_STATE) once the fit is done."""
         self.wait_value_fit()
-        steps = row["global_step"] - self.env_steps  # this batch's env steps
-        self.iteration, self.env_steps = row["iteration"], row["global_step"]
-        fit = row.get("value_loss")
-        if isinstance(fit, ValueFit) and fit.background:
-            self.pending = (row, steps, self.capture(skip=FIT_STATE), fit)
-        else:
-            self._write_row(row, steps, None)
+        with _signals_deferred():  # the counters, the row and its snapshot change together
+            steps = row["global_step"] - self.env_steps  # this batch's env steps
+            self.iteration, self.env_steps = row["iteration"], row["global_step"]
+            fit = row.get("value_loss")
+            if isinstance(fit, ValueFit) and fit.background:
+                self.pending = (row, steps, self.capture(skip=FIT_STATE), fit)
+            else:
+                self._write_row(row, steps, None)  # the fit is done: no wait inside the block
 
     def wait_value_fit(self):
         """--overlap-value: wait for the value fit of the row logged last, then write that row (else nothing)."""
@@ -516,28 +539,29 @@ class RunLogger:
             self.iteration = now
             row["update_s"] += seconds
             row["sps"] = steps / (row["rollout_s"] + row["update_s"])
-        if self._csv is None:
-            self._csv = csv.DictWriter(self._csv_file, fieldnames=list(row))
-            self._csv.writeheader()
-        self._csv.writerow(row)
-        self._csv_file.flush()
-        self.rows.append(row)
-        scalars = {tb_tag(k): v for k, v in row.items() if k not in ("iteration", "global_step")}
-        for tag, value in scalars.items():
-            self.tb.add_scalar(tag, value, row["global_step"])
-        if self.wandb is not None:
-            self.wandb.log({**scalars, "global_step": row["global_step"], "iteration": row["iteration"]})
-        self.bar.set_postfix(ret=f"{row['return_mean']:.1f}", K=row["policy_steps"], refresh=False)
-        self.bar.update(row["global_step"] - self.bar.n if self.by_steps else 1)
-        if snapshot is None:
-            snapshot = self.capture()
-        else:  # the fit's networks and optimiser now; the rest (RNGs, envs, statistics) as of the row's iteration
-            snapshot["rows"] = list(self.rows)
-            fitted = {n: copy.deepcopy(self.state[n].state_dict()) for n in FIT_STATE if n in self.state}
-            snapshot["state"].update(fitted)
-        self.snapshot = snapshot
-        if self.args.checkpoint_every and row["iteration"] % self.args.checkpoint_every == 0:
-            self.write_checkpoint()
+        with _signals_deferred():  # a row is on disk only with the snapshot of its iteration
+            if self._csv is None:
+                self._csv = csv.DictWriter(self._csv_file, fieldnames=list(row))
+                self._csv.writeheader()
+            self._csv.writerow(row)
+            self._csv_file.flush()
+            self.rows.append(row)
+            scalars = {tb_tag(k): v for k, v in row.items() if k not in ("iteration", "global_step")}
+            for tag, value in scalars.items():
+                self.tb.add_scalar(tag, value, row["global_step"])
+            if self.wandb is not None:
+                self.wandb.log({**scalars, "global_step": row["global_step"], "iteration": row["iteration"]})
+            self.bar.set_postfix(ret=f"{row['return_mean']:.1f}", K=row["policy_steps"], refresh=False)
+            self.bar.update(row["global_step"] - self.bar.n if self.by_steps else 1)
+            if snapshot is None:
+                snapshot = self.capture()
+            else:  # the fit's networks and optimiser now; the rest (RNGs, envs, statistics) as of the row's iteration
+                snapshot["rows"] = list(self.rows)
+                fitted = {n: copy.deepcopy(self.state[n].state_dict()) for n in FIT_STATE if n in self.state}
+                snapshot["state"].update(fitted)
+            self.snapshot = snapshot
+            if self.args.checkpoint_every and row["iteration"] % self.args.checkpoint_every == 0:
+                self.write_checkpoint()
         self._progress_line(row)
 
     def _progress_line(self, row):

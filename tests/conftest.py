@@ -17,6 +17,16 @@ DOCUMENTED_COLUMNS = [
 ]  # fmt: skip
 ALGOS = ["ppo_trajkl", "ppo_baseline", "espo", "trpo", "tr_ppo_rb", "spo", "rpo", "alphappo", "spu"]  # the nine scripts
 TINY = ["--env-id", "cartpole-balance", "--num-envs", "2", "--num-iterations", "2", "--quiet"]
+# The learning checks: InvertedPendulum-v5 (one of the paper's tuning tasks; it terminates early while the pole falls,
+# so it also exercises padded, masked trajectories), N = 8, no warm-up, the normaliser shared by the N envs. Per env
+# (the authors' code, the default), each env's statistics come from its own few short episodes and learning at this
+# budget is slow and erratic: ppo_trajkl, mean return over iterations 23-25, seeds 1-6: 42, 143, 51, 97, 48, 15 per
+# env against 969 and 830 (seeds 1-2) shared. The default is shown learning at the paper's scale in results/.
+# A run's numbers depend on the machine (a matmul's rounding does, and a run amplifies it like another seed), so
+# each floor keeps a margin of 2x or more below the seeds measured; a random policy stays near 10.
+LEARNING_ARGS = [
+    "--env-id", "InvertedPendulum-v5", "--num-envs", "8", "--lr-warmup-iterations", "0", "--obs-norm", "shared",
+]  # fmt: skip
 
 
 def run_script(script, *args, check=True, timeout=600):

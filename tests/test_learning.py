@@ -1,20 +1,19 @@
-"""Learning check: ppo_trajkl.py improves clearly on an easy task within a small budget.
+"""Learning check: ppo_trajkl.py improves clearly on an easy task within a small budget (conftest.LEARNING_ARGS).
 
-InvertedPendulum-v5 (one of the paper's tuning tasks) terminates early while the pole falls, so it also
-exercises padded, masked trajectories. Measured (N=8, no warm-up, seeds 1-6): return_mean at iteration 1
-was 5.6-8.8; the mean over iterations 23-25 was 359, 903, 59, 960, 384, 385. The margin (> 50 and > 5x the
-first iteration) holds for all six; a random policy stays below 10.
+Measured at the current defaults (this check's arguments, seeds 1-2): return_mean at iteration 1 was 7.5 and 10.2,
+the mean over iterations 23-25 969 and 830. With the sign of the advantages flipped, seed 1 fell to 2. The floor
+(> 50 and > 5x the first iteration) holds with a wide margin; a random policy stays near 10.
 """
 
 import pytest
-from conftest import read_metrics, run_script
+from conftest import LEARNING_ARGS, read_metrics, run_script
 
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_ppo_trajkl_learns_inverted_pendulum(seed, runs_dir):
     run_script(
-        "ppo_trajkl.py", "--env-id", "InvertedPendulum-v5", "--num-envs", "8", "--num-iterations", "25",
-        "--lr-warmup-iterations", "0", "--seed", seed, "--quiet", "--output-dir", runs_dir, "--run-name", "r",
+        "ppo_trajkl.py", *LEARNING_ARGS, "--num-iterations", "25", "--seed", seed, "--quiet", "--output-dir", runs_dir,
+        "--run-name", "r",
     )  # fmt: skip
     returns = [float(r["return_mean"]) for r in read_metrics(runs_dir / "r")]
     first, last = returns[0], sum(returns[-3:]) / 3

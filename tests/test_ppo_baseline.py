@@ -61,14 +61,10 @@ def test_target_kl_stops_before_the_first_step_from_beyond_it(tmp_path, monkeypa
     assert 0 < stopped < len(rows), [r["policy_steps"] for r in rows]  # both outcomes occur in this run
 
 
-# Measured (N = 8, 25 iterations, the defaults, InvertedPendulum-v5): return_mean at iteration 1 was 7.5, 10.2,
-# 5.9, 7.4 (a random policy: the initial one has mean ~0 and std 1) for seeds 1-4; the mean over the last 3
-# iterations was 641.5, 208.5, 251.9, 82.5. The floor 50 (and 5x the first iteration) holds for all four, with
-# a margin of 65% on the worst; a random policy stays near 10.
-# The learning floors were measured with the normaliser shared by the N envs (--obs-norm shared), which these tests
-# keep. Per env (the authors' code, the default), each env's statistics come from its own few short episodes, and
-# InvertedPendulum learns much more slowly at this budget: ppo_baseline seed 1, N = 8, mean return at iteration 25
-# 804 shared against 24 per env (per env without the padding steps: 69). The DMC learning test runs the default.
+# Measured (conftest.LEARNING_ARGS, 25 iterations, the current defaults): return_mean at iteration 1 was 7.5, 10.2,
+# 5.9 (a random policy: the initial one has mean ~0 and std 1) for seeds 1-3; the mean over the last 3 iterations
+# was 782, 234, 280 (on another machine, seeds 1-4: 641.5, 208.5, 251.9, 82.5). The floor 50 (and 5x the first
+# iteration) holds for all with a margin; a random policy stays near 10.
 @pytest.mark.parametrize("seed", [1, 2])
 def test_ppo_baseline_learns_inverted_pendulum(seed, tmp_path):
     args = ppo_baseline.Args(

@@ -99,9 +99,27 @@ def test_sigkill_at_a_random_iteration_then_resume(script, runs_dir, uninterrupt
     same_run(uninterrupted(script), folder)
 
 
+# a SIGTERM arrives in the worst place: while iteration EVERY + 1 is logged, its metrics.csv row already on disk
+# and the snapshot of that iteration (what the checkpoint at the stop saves) not yet taken
+SIGTERM_WHILE_LOGGING = f"""
+import os, runpy, signal, sys
+from common.run import RunLogger
+real = RunLogger.capture
+def capture(self, *a, **k):
+    if self.iteration == {EVERY + 1}:
+        os.kill(os.getpid(), signal.SIGTERM)
+    return real(self, *a, **k)
+RunLogger.capture = capture
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
 def test_sigterm_writes_a_checkpoint_of_the_last_iteration_then_resume(runs_dir, uninterrupted):
     script, folder = "ppo_trajkl.py", runs_dir / "cut"
-    stop_at(popen(script, *args(script, runs_dir, "cut")), folder, EVERY + 1, signal.SIGTERM)
+    proc = popen(script, *args(script, runs_dir, "cut"), wrapper=("-c", SIGTERM_WHILE_LOGGING))
+    proc.communicate(timeout=300)
+    assert proc.returncode == 130
     result = read_json(folder / "result.json")
     assert result["completed"] is False and "SIGTERM" in result["error"]
     saved = torch.load(folder / "checkpoint.pt", weights_only=True)

@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import DOCUMENTED_COLUMNS, ROOT, TIMING_COLUMNS, TINY, read_json, read_metrics, run_script
+from conftest import DOCUMENTED_COLUMNS, LEARNING_ARGS, ROOT, TIMING_COLUMNS, TINY, read_json, read_metrics, run_script
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -155,16 +155,11 @@ def test_nan_stops_the_run_with_a_readable_folder(script, runs_dir):
 LEARNING = [("trpo.py", 40, 40, 1), ("tr_ppo_rb.py", 30, 60, 1), ("spu.py", 25, 40, 1), ("spu.py", 25, 40, 2)]
 
 
-# The learning floors were measured with the normaliser shared by the N envs (--obs-norm shared), which these tests
-# keep. Per env (the authors' code, the default), each env's statistics come from its own few short episodes, and
-# InvertedPendulum learns much more slowly at this budget: ppo_baseline seed 1, N = 8, mean return at iteration 25
-# 804 shared against 24 per env (per env without the padding steps: 69). The DMC learning test runs the default.
 @pytest.mark.parametrize("script,iterations,threshold,seed", LEARNING)
 def test_learns_inverted_pendulum(script, iterations, threshold, seed, runs_dir):
     run_script(
-        script, "--env-id", "InvertedPendulum-v5", "--num-envs", "8", "--num-iterations", iterations,
-        "--lr-warmup-iterations", "0", "--seed", seed, "--quiet", "--output-dir", runs_dir, "--run-name", "r",
-        "--obs-norm", "shared",
+        script, *LEARNING_ARGS, "--num-iterations", iterations, "--seed", seed, "--quiet", "--output-dir", runs_dir,
+        "--run-name", "r",
     )  # fmt: skip
     rows = read_metrics(runs_dir / "r")
     returns = [float(r["return_mean"]) for r in rows]
