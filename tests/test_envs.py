@@ -149,12 +149,12 @@ def test_rollout_records_pi_old_exactly_and_is_seeded():
     assert torch.equal(a.actions, b.actions) and torch.equal(a.obs, b.obs)
     # exactly what the update computes first: the policy on `flatten`'s batch (a matmul's rounding may depend on the
     # batch's shape and row order, so the padded (T, N) layout agrees only to float32 rounding)
-    b = common.flatten(a)
+    flat = common.flatten(a)
     with torch.no_grad():
-        b_mean, b_std = agent.policy(b["obs"])
+        flat_mean, flat_std = agent.policy(flat["obs"])
         mean, std = agent.policy(a.obs)
-    assert torch.equal(b["means"], b_mean) and torch.equal(b["stds"], b_std)
-    assert torch.equal(b["logprobs"], common.gaussian_logprob(b_mean, b_std, b["actions"]))
+    assert torch.equal(flat["means"], flat_mean) and torch.equal(flat["stds"], flat_std)
+    assert torch.equal(flat["logprobs"], common.gaussian_logprob(flat_mean, flat_std, flat["actions"]))
     torch.testing.assert_close(a.means, mean, rtol=1e-5, atol=1e-6)
     # the numpy copy that chose the actions agrees with torch to float32 rounding
     np_mean, np_std = common.numpy_actor(agent.actor_mean, agent.actor_logstd)(a.obs[0].numpy())
