@@ -41,6 +41,7 @@ in the IQM.
 
 import argparse
 import csv
+import importlib
 import math
 import os
 import re
@@ -657,6 +658,16 @@ def parse_args(argv=None):
         p.error(f"--reps must be >= 1, got {args.reps}")
     if not os.path.isdir(args.runs_dir):
         p.error(f"RUNS_DIR {args.runs_dir!r} is not a folder")
+    # before any file is written: a missing package would otherwise stop the run with the tables half rewritten
+    missing = []
+    for module in ["scipy", "rliable"] + ([] if args.no_plots else ["matplotlib"]):
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            missing.append(module)
+    if missing:
+        p.error(f"{', '.join(missing)} not installed (pip install -e \".[analysis]\" with {sys.executable}); "
+                "nothing was written")  # fmt: skip
     return args
 
 

@@ -205,6 +205,23 @@ def test_no_completed_run_is_an_error(tmp_path):
     assert "no completed run" in proc.stderr and "not completed: interrupted" in proc.stderr
 
 
+def test_a_missing_package_is_named_before_anything_is_written(tmp_path, monkeypatch, capsys):
+    """Without rliable (another python than the venv's), aggregate.py stops before it rewrites any file."""
+    make_run(tmp_path / "runs", "ppo_trajkl", "cheetah-run", 1, 500.0)
+    out = tmp_path / "analysis"
+    out.mkdir()
+    (out / "table.md").write_text("the tables of the last regeneration\n")
+    with monkeypatch.context() as m, pytest.raises(SystemExit) as exit_info:
+        m.setitem(sys.modules, "rliable", None)  # import rliable now raises ImportError
+        aggregate.main([str(tmp_path / "runs"), "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert "rliable not installed" in capsys.readouterr().err
+    assert os.listdir(out) == ["table.md"] and (out / "table.md").read_text().startswith("the tables of the last")
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # --no-plots needs no matplotlib
+    assert aggregate.main([str(tmp_path / "runs"), "--out", str(out), "--no-plots", "--reps", "10"]) == 0
+    assert "| cheetah-run | 500 ± 0 |" in (out / "table.md").read_text()
+
+
 def test_task_order_is_common_paper_tasks():
     """aggregate.py repeats common.PAPER_TASKS (to run without torch); sweep_state reads it from the source."""
     import sweep_state
