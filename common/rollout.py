@@ -181,15 +181,17 @@ def normalize_advantages(advantages, traj, num_traj, mode):
 
 
 @torch.no_grad()
-def evaluate(env_id, policy, obs_rms, episodes, seed, max_steps=None, video_dir=None):
+def evaluate(env_id, policy, obs_rms, episodes, seed, max_steps=None, video_dir=None, sample=False):
     """Returns of `episodes` episodes (episode k reset with seed + k) with the deterministic mean action and
-    frozen statistics, each cut after max_steps steps if given. With video_dir, episode k is also written to
-    video_dir/eval_seed{seed + k}.mp4 from env.render(): its first frame is the reset, then one per step
-    (needs imageio-ffmpeg). Returns (returns, video paths)."""
+    frozen statistics, each cut after max_steps steps if given. sample=True: actions drawn from the policy's
+    Gaussian instead, as in training (the noise from a generator seeded with `seed`). With video_dir, episode
+    k is also written to video_dir/eval_seed{seed + k}.mp4 from env.render(): its first frame is the reset,
+    then one per step (needs imageio-ffmpeg). Returns (returns, video paths)."""
     from common.envs import make_env
 
     env, obs_rms.frozen, returns, videos = make_env(env_id, "rgb_array" if video_dir else None), True, [], []
     low, high = env.action_space.low, env.action_space.high
+    noise = torch.Generator().manual_seed(seed) if sample else None
     for k in range(episodes):
         raw, _ = env.reset(seed=seed + k)
         writer = None
@@ -199,8 +201,9 @@ def evaluate(env_id, policy, obs_rms, episodes, seed, max_steps=None, video_dir=
             writer.append_data(env.render())
         total, done, steps = 0.0, False, 0
         while not done:
-            mean, _ = policy(torch.from_numpy(obs_rms.normalize(raw[None].astype(np.float64))))
-            raw, reward, terminated, truncated, _ = env.step(np.clip(mean[0].numpy(), low, high))
+            mean, std = policy(torch.from_numpy(obs_rms.normalize(raw[None].astype(np.float64))))  # (1, act_dim)
+            action = mean if noise is None else mean + std * torch.randn(mean.shape, generator=noise)
+            raw, reward, terminated, truncated, _ = env.step(np.clip(action[0].numpy(), low, high))
             steps += 1
             total, done = total + float(reward), terminated or truncated or steps == max_steps
             if writer is not None:

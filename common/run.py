@@ -692,14 +692,25 @@ def save_and_evaluate(run, args, agent, obs_rms):
         obs_rms.load_state_dict(checkpoint["obs_rms"])
         seed = args.seed + EVAL_SEED_OFFSET
         returns, _ = evaluate(args.env_id, agent.policy, obs_rms, args.eval_episodes, seed=seed)
-        summary = eval_summary(returns, seed, path)
+        summary = eval_summary(returns, seed, path, actions="mean")
         run.write_json("eval.json", summary)
         run.eval_return = summary["return_mean"]
 
 
-def load_agent(run_dir):
+def policy_file(run_dir):
+    """The file a run folder's policy is loaded from: model.pt (--save-model, --eval-episodes N), else
+    checkpoint.pt (a run stopped, or still running: its last checkpointed iteration)."""
+    for name in ("model.pt", "checkpoint.pt"):
+        if os.path.exists(os.path.join(run_dir, name)):
+            return os.path.join(run_dir, name)
+    raise FileNotFoundError(f"{run_dir}: no checkpoint, neither model.pt (train with --save-model or --eval-episodes "
+                            "N) nor checkpoint.pt (written every --checkpoint-every iterations)")  # fmt: skip
+
+
+def load_agent(run_dir, checkpoint=None):
     """(agent, obs_rms, config) of a run folder: the script's own Agent (its module imported by config.json's
-    "algo" from the repository root) with model.pt's weights, and the observation statistics of model.pt,
+    "algo" from the repository root) with the weights of policy_file(run_dir) (or of `checkpoint`, that file
+    already loaded), and its observation statistics (a checkpoint's per-env ones pooled, as model.pt's are),
     frozen. The agent is in eval mode without gradients: for evaluation, videos, analysis."""
     import importlib
 
@@ -707,20 +718,21 @@ def load_agent(run_dir):
 
     with open(os.path.join(run_dir, "config.json")) as f:
         config = json.load(f)
-    path = os.path.join(run_dir, "model.pt")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path}: no checkpoint (train with --save-model or --eval-episodes N)")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     if root not in sys.path:
         sys.path.insert(0, root)
     module = importlib.import_module(config["algo"])
-    checkpoint = torch.load(path, weights_only=True)
-    obs_dim, act_dim = checkpoint["obs_rms"]["mean"].shape[0], checkpoint["agent"]["actor_logstd"].shape[0]
+    if checkpoint is None:
+        checkpoint = torch.load(policy_file(run_dir), weights_only=True)
+    saved = checkpoint.get("state", checkpoint)  # checkpoint.pt holds the whole training state under "state"
+    stats = saved["obs_rms"]
+    obs_dim, act_dim = stats["mean"].shape[-1], saved["agent"]["actor_logstd"].shape[0]
     a = config["args"]
     agent = module.Agent(obs_dim, act_dim, tuple(a["policy_hidden_sizes"]), tuple(a["value_hidden_sizes"]))
-    agent.load_state_dict(checkpoint["agent"])
+    agent.load_state_dict(saved["agent"])
     agent.eval().requires_grad_(False)
-    obs_rms = RunningMeanStd((obs_dim,))
-    obs_rms.load_state_dict(checkpoint["obs_rms"])
+    obs_rms = RunningMeanStd((obs_dim,), num_envs=len(stats["mean"]) if stats["mean"].dim() == 2 else None)
+    obs_rms.load_state_dict(stats)
+    obs_rms = obs_rms.pooled()
     obs_rms.frozen = True
     return agent, obs_rms, config

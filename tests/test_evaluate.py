@@ -1,10 +1,15 @@
 """A saved run folder after the fact: common.load_agent rebuilds the agent (the same returns as the training
-script's own evaluation), scripts/evaluate.py writes eval.json with its seeds and renders mp4 videos."""
+script's own evaluation), from model.pt or from the checkpoint.pt of a stopped run; scripts/evaluate.py writes
+eval.json with its seeds, with the mean or sampled actions, and renders mp4 videos."""
 
 import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
 
+import numpy as np
 import pytest
 import torch
 from conftest import ROOT, TINY, read_json, run_script
@@ -73,3 +78,57 @@ def test_evaluate_py_without_a_checkpoint(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(tmp_path / "r")],
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert proc.returncode == 1 and "no checkpoint" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.fixture(scope="module")
+def stopped(tmp_path_factory):
+    """A ppo_trajkl run SIGTERMed after its second iteration: checkpoint.pt (per-env statistics), no model.pt."""
+    runs = tmp_path_factory.mktemp("stopped")
+    argv = [*TINY, "--num-iterations", "50", "--checkpoint-every", "1", "--output-dir", runs, "--run-name", "r"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, str(ROOT / "ppo_trajkl.py"), *map(str, argv)], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.time() + 300
+    while not (runs / "r" / "checkpoint.json").exists() or read_json(runs / "r" / "checkpoint.json")["iteration"] < 2:
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline, "the run never checkpointed its second iteration"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode == 130 and not (runs / "r" / "model.pt").exists()
+    return runs / "r"
+
+
+def test_evaluate_py_from_the_checkpoint_of_a_stopped_run(stopped):
+    saved = torch.load(stopped / "checkpoint.pt", weights_only=True)
+    out = evaluate(stopped, "--episodes", "2", "--max-steps", "100")
+    ev = read_json(stopped / "eval.json")
+    assert os.path.samefile(ev["checkpoint"], stopped / "checkpoint.pt") and ev["iteration"] == saved["iteration"]
+    assert ev["actions"] == "mean" and f"of iteration {saved['iteration']} (checkpoint.pt)" in out
+    agent, obs_rms, config = common.load_agent(stopped)
+    assert all(torch.equal(v, saved["state"]["agent"][k]) for k, v in agent.state_dict().items())
+    stats = saved["state"]["obs_rms"]  # one statistic per env: evaluation pools them, weighted by their counts
+    count, mean, var = stats["count"].numpy(), stats["mean"].numpy(), stats["var"].numpy()
+    assert mean.shape[0] == 2 and count.min() > 1000
+    pooled_mean = (count[:, None] * mean).sum(0) / count.sum()
+    pooled_var = (count[:, None] * (var + mean**2)).sum(0) / count.sum() - pooled_mean**2  # E[x^2] - E[x]^2
+    assert np.allclose(obs_rms.mean, pooled_mean) and np.allclose(obs_rms.var, pooled_var) and obs_rms.frozen
+    returns, _ = common.evaluate(config["args"]["env_id"], agent.policy, obs_rms, 2, seed=ev["seeds"][0], max_steps=100)
+    assert returns == ev["returns"]
+
+
+def test_evaluate_py_sample_draws_the_actions_from_the_policy_gaussian(trained, tmp_path):
+    evaluate(trained, "--episodes", "2")
+    mean = read_json(trained / "eval.json")["returns"]
+    evaluate(trained, "--episodes", "2", "--sample")
+    sampled = read_json(trained / "eval.json")
+    assert sampled["actions"] == "sampled" and sampled["returns"] != mean  # std is about 1 after two iterations
+    evaluate(trained, "--episodes", "2", "--sample")
+    assert read_json(trained / "eval.json")["returns"] == sampled["returns"]  # the seed fixes the noise too
+    narrow = tmp_path / "narrow"  # the same policy with std = e^-30: its samples are its mean
+    shutil.copytree(trained, narrow)
+    model = torch.load(narrow / "model.pt", weights_only=True)
+    model["agent"]["actor_logstd"].fill_(-30.0)
+    torch.save(model, narrow / "model.pt")
+    evaluate(narrow, "--episodes", "2", "--sample")
+    assert read_json(narrow / "eval.json")["returns"] == mean
