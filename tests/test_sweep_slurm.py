@@ -2,8 +2,8 @@
 sweep as a job array; re-submitting it submits only the run that is not completed.
 
 Needs root and Debian's slurm-wlm and munge (.ci/run installs them); skipped with the reason otherwise.
-The requeue tests take minutes each: SLURM signals a task at its time limit in steps of about 30 s, and
-holds a requeued task for a while before it starts it again.
+The requeue test takes minutes: SLURM signals a task at its time limit in steps of about 30 s, and holds
+a requeued task for a while (cred_expire, 10 s in tests/slurm_cluster.py) before it starts it again.
 """
 
 import re
@@ -87,12 +87,16 @@ def test_an_output_dir_with_spaces_quotes_and_hashes_reaches_sbatch_intact(clust
 
 
 def test_a_real_run_at_its_time_limit_requeues_and_completes_from_its_checkpoint(cluster, tmp_path):
-    """ppo_baseline.py itself (a few minutes): a 1-minute limit, signalled 40 s before it, checkpoints every
-    iteration; the run ends completed, resumed at least once, with every iteration once in metrics.csv."""
+    """ppo_baseline.py itself (a few minutes): a 2-minute limit, signalled 40 s before it, checkpoints every
+    iteration; the run ends completed, resumed at least once, with every iteration once in metrics.csv.
+
+    SLURM checks time limits about every 30 s and may signal up to 60 s early: under a 1-minute limit, an
+    allocation that starts just before a check is signalled at once and never progresses (seen with a short
+    cred_expire). Under 2 minutes each allocation here ran about 58 s, 44-49 iterations."""
     out = tmp_path / "sweep"
     run_dir = out / "cartpole-balance__ppo_baseline__1"
     sh("sweep_slurm.sh", "--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "1", "--output-dir", out,
-       "--time", "1", "--signal-seconds", "40", "--", "--num-envs", "2", "--num-iterations", "60",
+       "--time", "2", "--signal-seconds", "40", "--", "--num-envs", "2", "--num-iterations", "100",
        "--checkpoint-every", "1", check=0, env={"SLURM_CONF": cluster.env["SLURM_CONF"]})  # fmt: skip
     cluster.wait_jobs_done(timeout=900)
     log = (run_dir / "run.log").read_text()
@@ -100,7 +104,7 @@ def test_a_real_run_at_its_time_limit_requeues_and_completes_from_its_checkpoint
     attempts = log.split("=== run_one 20")[1:]
     assert len(attempts) >= 2 and " --resume" in attempts[-1] and " --overwrite" not in log, log[-3000:]
     iterations = [row.split(",")[0] for row in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
-    assert iterations == [str(i) for i in range(1, 61)]
+    assert iterations == [str(i) for i in range(1, 101)]
     assert not (run_dir / "checkpoint.pt").exists()
     slurm_out = next((out / "slurm").glob("*.out")).read_text()
     assert "requeueing job" in slurm_out, slurm_out
