@@ -28,7 +28,8 @@ $COMMON_FLAGS_HELP
   --max-concurrent K  at most K tasks of the array at a time (--array=...%K)
   --job-name NAME     the SLURM job name (default: sweep-\$(basename DIR))
   --signal-seconds S  signal a task S seconds before its time limit, to checkpoint and requeue (default:
-                      120; SLURM may signal up to a minute early; 0: no signal, no requeue)
+                      120; SLURM may signal up to a minute early, so --time must exceed S + 60 s;
+                      0: no signal, no requeue)
   --sbatch-args "..."  more sbatch options, e.g. "--account=rl --qos=normal"
   --dry-run           print the sbatch script(s); write and submit nothing
 $COMMON_TAIL_HELP
@@ -55,6 +56,21 @@ sbatch_quoted() {
     local v="${1//\\/\\\\}"
     v="${v//\"/\\\"}"
     printf '"%s"' "$v"
+}
+
+# time_limit_seconds T: sbatch's --time in seconds (MINUTES, MINUTES:SECONDS, HOURS:MINUTES:SECONDS,
+# DAYS-HOURS, DAYS-HOURS:MINUTES, DAYS-HOURS:MINUTES:SECONDS; 0 means no limit).
+time_limit_seconds() {
+    local t="$1" days=0 a b c
+    if [[ "$t" == *-* ]]; then
+        days="${t%%-*}" && IFS=: read -r a b c <<<"${t#*-}"
+        echo $(( ((10#$days * 24 + 10#$a) * 60 + 10#${b:-0}) * 60 + 10#${c:-0} ))
+    else
+        IFS=: read -r a b c <<<"$t"
+        if [[ -z "$b" ]]; then echo $(( 10#$a * 60 ))
+        elif [[ -z "$c" ]]; then echo $(( 10#$a * 60 + 10#$b ))
+        else echo $(( (10#$a * 60 + 10#$b) * 60 + 10#$c )); fi
+    fi
 }
 
 PARTITION="" TIME="" MEM="" CPUS=1 MAX_CONCURRENT="" JOB_NAME="" SBATCH_ARGS="" SIGNAL_SECONDS=120
@@ -87,7 +103,17 @@ no_control_chars --output-dir "$OUTPUT_DIR"
 for arg in ${EXTRA[@]+"${EXTRA[@]}"}; do no_control_chars "-- ARGS" "$arg"; done
 no_control_chars "the path of the repository" "$HERE"
 [[ -z "$MAX_CONCURRENT" ]] || require_positive_int --max-concurrent "$MAX_CONCURRENT"
-[[ -z "$TIME" || "$TIME" =~ ^[0-9:-]+$ ]] || die "--time must look like MINUTES, HH:MM:SS or D-HH:MM:SS, got '$TIME'"
+[[ -z "$TIME" || "$TIME" =~ ^([0-9]{1,5}-)?[0-9]{1,7}(:[0-9]{1,7}){0,2}$ ]] \
+    || die "--time must look like MINUTES, HH:MM:SS or D-HH:MM:SS, got '$TIME'"
+# A limit that leaves no time after the signal (sent up to a minute early) would have every allocation of a
+# requeued task signalled as it starts, and the run would requeue forever without progress.
+if [[ -n "$TIME" && $SIGNAL_SECONDS -gt 0 ]]; then
+    limit_s=$(time_limit_seconds "$TIME")
+    [[ $limit_s -eq 0 || $limit_s -gt $((SIGNAL_SECONDS + 60)) ]] \
+        || die "--time $TIME ($limit_s s) leaves no time to run: the signal comes --signal-seconds" \
+            "($SIGNAL_SECONDS) before the limit and SLURM may send it up to 60 s earlier; raise --time" \
+            "above $((SIGNAL_SECONDS + 60)) s or lower --signal-seconds"
+fi
 [[ -z "$MEM" || "$MEM" =~ ^[0-9]+[KMGT]?$ ]] || die "--mem must look like 4G or 4000M, got '$MEM'"
 make_grid
 base="$(basename "$OUTPUT_DIR")"

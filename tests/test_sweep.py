@@ -188,6 +188,14 @@ def test_bad_launcher_specific_arguments(tmp_path):
     assert "--jobs must be a positive integer" in sh("sweep.sh", *GRID, "--jobs", "0", check=2).stderr
     assert "--max-concurrent must be" in sh("sweep_slurm.sh", *GRID, "--max-concurrent", "x", check=2).stderr
     assert "--mem must look like" in sh("sweep_slurm.sh", *GRID, "--mem", "lots", check=2).stderr
+    assert "--time must look like" in sh("sweep_slurm.sh", *GRID, "--time", "1:2:3:4", check=2).stderr
+    # a limit within --signal-seconds + 60 s of the start: every allocation could be signalled as it starts
+    short = sh("sweep_slurm.sh", *GRID, "--time", "0-0:03", "--dry-run", check=2).stderr  # 180 s, signal 120
+    assert "--time 0-0:03 (180 s) leaves no time to run" in short and "above 180 s" in short
+    assert "(101 s) leaves" in sh("sweep_slurm.sh", *GRID, "--time", "1:41", "--signal-seconds", "41", check=2).stderr
+    for ok in (["--time", "1:42", "--signal-seconds", "41"], ["--time", "1", "--signal-seconds", "0"],
+               ["--time", "0"], ["--time", "1-0"]):  # fmt: skip
+        assert f'#SBATCH --time="{ok[1]}"' in sh("sweep_slurm.sh", *GRID, *ok, "--dry-run", check=0).stdout
     assert "unknown flag '--jobs'" in sh("sweep_slurm.sh", *GRID, "--jobs", "2", check=2).stderr
     assert "unknown algorithm script" in sh("run_one.sh", "nope", "cartpole-balance", "1", tmp_path, check=2).stderr
     assert "SEED must be" in sh("run_one.sh", "ppo_baseline", "cartpole-balance", "x", tmp_path, check=2).stderr
