@@ -95,7 +95,7 @@ class Args:
     torch_deterministic: bool = True
     """torch.use_deterministic_algorithms"""
     threads: int = 1
-    """torch CPU threads (results are bit-identical only at the same count)"""
+    """CPU threads of torch and of numpy's BLAS (results are bit-identical only at the same count)"""
     bf16: bool = False
     """autocast the networks' matmuls to bfloat16 (CPUs with avx512_bf16 or amx_bf16 only); the outputs are cast back
     to float32, so log-probs, ratios, KL estimates and losses stay float32 (README: the fast path)"""

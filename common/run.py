@@ -23,6 +23,7 @@ import time
 from importlib import metadata
 
 import numpy as np
+import threadpoolctl
 import torch
 
 from common import fast
@@ -168,10 +169,13 @@ def check_run_folder(args):
 
 
 def seed_everything(seed, threads, deterministic):
-    """Seed numpy and torch; fix torch's thread count (results are bit-identical only at equal counts)."""
+    """Seed numpy and torch; fix the thread count of torch and of numpy's BLAS (the acting policy's matmuls, which
+    round differently on 1 and 2 BLAS threads at 16 rows), whatever OMP_NUM_THREADS says: results are
+    bit-identical only at equal counts."""
     np.random.seed(seed)
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
+    threadpoolctl.threadpool_limits(threads, user_api="blas")
     torch.use_deterministic_algorithms(deterministic)
 
 

@@ -1,11 +1,16 @@
 """The maths of common/ against independent computations."""
 
+import json
 import math
+import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import ROOT
 
 import common
 
@@ -215,3 +220,22 @@ def test_running_mean_std_matches_numpy_and_round_trips():
     assert out.dtype == np.float32
     np.testing.assert_allclose(out[inside], expected[inside], rtol=1e-4)
     assert out[0, 0] == 10.0 and out[1, 1] == -10.0
+
+
+def test_seed_everything_sets_numpys_blas_threads_too():
+    """--threads holds for numpy's BLAS (the acting policy's matmuls) as for torch, whatever OMP_NUM_THREADS says:
+    a 16-row matmul rounds differently on 1 and 2 BLAS threads, so a run under OMP_NUM_THREADS=2 and its resume
+    under run_one.sh's OMP_NUM_THREADS=1 would differ."""
+    code = """
+import json, threadpoolctl, common
+blas = lambda: [lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]
+before = blas()
+common.seed_everything(1, 1, True)
+print(json.dumps([before, blas()]))
+"""
+    env = {**os.environ, "OMP_NUM_THREADS": "2", "OPENBLAS_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, check=True)
+    before, after = json.loads(proc.stdout)
+    if not before or max(before) < 2:
+        pytest.skip(f"numpy's BLAS runs on one thread here already ({before})")
+    assert after == [1] * len(before)
