@@ -71,7 +71,7 @@ def checked_stopping(evaluate, optimizer, *args):
     agent, b = cells["agent"], cells["b"]
     pending.update(
         policy=copy.deepcopy(agent.actor_mean.state_dict()), logstd=agent.actor_logstd.detach().clone(),
-        critic=copy.deepcopy(agent.critic.state_dict()), optimizer=optimizer, policy_moments=copy.deepcopy(optimizer),
+        critic=copy.deepcopy(agent.critic.state_dict()), policy_moments=copy.deepcopy(optimizer),
         b=b, b_advantages=cells["b_advantages"], agent=agent, before=flat_params(agent.policy_parameters()),
     )  # fmt: skip
     report = real_stopping(evaluate, optimizer, *args)
