@@ -1,0 +1,126 @@
+"""Replay the evaluation episodes of a saved policy and show where each loses its reward.
+
+    python results/replay_eval.py RUN_DIR [--episodes 16]
+
+RUN_DIR is a run folder with model.pt (trained with --eval-episodes N or --save-model) on cartpole-balance or
+reacher-easy. The script runs the episodes of the run's --eval-episodes evaluation (the mean action, statistics
+frozen, episode k reset with seed + 1,000,000 + k, so the returns are eval.json's) and prints, per episode:
+
+- cartpole-balance: how often the cart reached the end of its rail (the slider's range is +-1.8) and the pole
+  fell below horizontal, and over all steps the means of the four factors of dm_control's reward
+  (suite/cartpole.py, Balance._get_reward): upright (1 + cos(pole angle)) / 2, centered (1 + tolerance(cart
+  position, margin 2)) / 2, small_control (4 + tolerance(action, margin 1, quadratic)) / 5 and small_velocity
+  (1 + tolerance(pole angular velocity, margin 5)) / 2; their product is checked against the env's reward.
+- reacher-easy: the first step with reward 1 (the finger inside the target), the steps with reward 1, and the
+  finger-to-target distance at the start and at the end.
+"""
+
+import argparse
+import os
+import sys
+
+import numpy as np
+import torch
+from dm_control.utils import rewards
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import common  # noqa: E402
+from common.envs import make_env  # noqa: E402
+from common.run import EVAL_SEED_OFFSET  # noqa: E402
+
+RAIL_END = 1.75  # cartpole: "at the end of the rail", within 0.05 of the slider's limit of 1.8
+
+
+def cartpole_step(physics, action, reward):
+    """(reward, upright, centered, small_control, small_velocity, cart position) after a step."""
+    upright = (float(physics.pole_angle_cosine()[0]) + 1) / 2
+    cart = float(physics.cart_position())
+    centered = (1 + rewards.tolerance(cart, margin=2)) / 2
+    small_control = (4 + rewards.tolerance(action[0], margin=1, value_at_margin=0, sigmoid="quadratic")) / 5
+    small_velocity = (1 + rewards.tolerance(float(physics.angular_vel()[0]), margin=5)) / 2
+    return reward, upright, centered, small_control, small_velocity, cart
+
+
+def reacher_step(physics, action, reward):
+    """(reward, finger-to-target distance) after a step."""
+    return reward, float(physics.finger_to_target_dist())
+
+
+def rising_edges(flags):
+    """How many times a boolean series turns True (counting a True start)."""
+    return int(flags[0]) + int((flags[1:] & ~flags[:-1]).sum())
+
+
+def cartpole_report(episodes):
+    for k, steps in enumerate(episodes):  # steps: (T, 6)
+        np.testing.assert_allclose(steps[:, 0], steps[:, 1:5].prod(axis=1), atol=1e-6)  # the factors are the reward
+        below, at_end = 2 * steps[:, 1] - 1 < 0, np.abs(steps[:, 5]) > RAIL_END
+        first_end = int(np.argmax(at_end)) + 1 if at_end.any() else None
+        first_fall = int(np.argmax(below)) + 1 if below.any() else None
+        print(
+            f"episode {k}: return {steps[:, 0].sum():.1f}; the cart reached the end of the rail {rising_edges(at_end)}"
+            f" times (first at step {first_end}), the pole fell below horizontal {rising_edges(below)} times"
+            f" (first at step {first_fall})"
+        )
+    steps = np.concatenate(episodes)
+    cos = 2 * steps[:, 1] - 1
+    names = ["upright", "centered", "small_control", "small_velocity"]
+    factors = ", ".join(f"{name} {steps[:, i].mean():.4f}" for i, name in enumerate(names, 1))
+    print(f"all {len(steps)} steps: mean reward {steps[:, 0].mean():.4f}; factors {factors}")
+    print(
+        f"the pole within 8 degrees of upright (cos > 0.99) in {(cos > 0.99).mean():.1%} of the steps, below"
+        f" horizontal in {(cos < 0).mean():.1%}; mean |cart position| {np.abs(steps[:, 5]).mean():.2f}"
+    )
+
+
+def reacher_report(episodes, start_dists):
+    firsts = []
+    for k, (steps, start) in enumerate(zip(episodes, start_dists)):  # steps: (T, 2)
+        hit = steps[:, 0] >= 1.0
+        firsts.append(int(np.argmax(hit)) + 1 if hit.any() else None)
+        print(
+            f"episode {k}: return {steps[:, 0].sum():.1f}; reward 1 first at step {firsts[-1]}, in {hit.sum()} steps;"
+            f" distance to the target {start:.3f} at the start, {steps[-1, 1]:.3f} at the end"
+        )
+    reached = [f for f in firsts if f is not None]
+    summary = f"median {np.median(reached)}, range {min(reached)}-{max(reached)}" if reached else "none"
+    print(f"{len(reached)} of {len(episodes)} episodes reached the target; first step with reward 1: {summary}")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", help="a cartpole-balance or reacher-easy run folder with config.json and model.pt")
+    parser.add_argument("--episodes", type=int, default=16, help="evaluation episodes to replay (default: 16)")
+    opts = parser.parse_args()
+    model = os.path.join(opts.run_dir, "model.pt")
+    if not os.path.isfile(model):
+        raise SystemExit(f"error: {model} not found (train with --eval-episodes N or --save-model)")
+    agent, obs_rms, config = common.load_agent(opts.run_dir, torch.load(model, weights_only=True))
+    env_id = config["args"]["env_id"]
+    record = {"cartpole-balance": cartpole_step, "reacher-easy": reacher_step}.get(env_id)
+    if record is None:
+        raise SystemExit(
+            f"error: {opts.run_dir} is a run on {env_id}; this script reads cartpole-balance and reacher-easy"
+        )
+    obs_rms.frozen = True
+    env = make_env(env_id)
+    physics = env.unwrapped._env.physics
+    episodes, start_dists = [], []
+    for k in range(opts.episodes):
+        raw, _ = env.reset(seed=config["args"]["seed"] + EVAL_SEED_OFFSET + k)
+        start_dists.append(float(physics.finger_to_target_dist()) if env_id == "reacher-easy" else None)
+        steps, done = [], False
+        while not done:
+            with torch.no_grad():
+                mean, _ = agent.policy(torch.from_numpy(obs_rms.normalize(raw[None].astype(np.float64))))  # (1, act)
+            action = np.clip(mean[0].numpy(), env.action_space.low, env.action_space.high)
+            raw, reward, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+            steps.append(record(physics, action, reward))
+        episodes.append(np.array(steps))
+    print(f"{env_id}, {opts.run_dir}: {opts.episodes} evaluation episodes of the mean action")
+    cartpole_report(episodes) if env_id == "cartpole-balance" else reacher_report(episodes, start_dists)
+
+
+if __name__ == "__main__":
+    main()
