@@ -1,7 +1,9 @@
 """A saved run folder after the fact: common.load_agent rebuilds the agent (the same returns as the training
 script's own evaluation), from model.pt or from the checkpoint.pt of a stopped run; scripts/evaluate.py writes
-eval.json with its seeds, with the mean or sampled actions, and renders mp4 videos."""
+eval.json with its seeds, with the mean or sampled actions, and renders mp4 videos; results/replay_eval.py
+replays the evaluation's episodes."""
 
+import json
 import os
 import shutil
 import signal
@@ -132,3 +134,39 @@ def test_evaluate_py_sample_draws_the_actions_from_the_policy_gaussian(trained, 
     torch.save(model, narrow / "model.pt")
     evaluate(narrow, "--episodes", "2", "--sample")
     assert read_json(narrow / "eval.json")["returns"] == mean
+
+
+def replay(run_dir, *args, check=0):
+    proc = subprocess.run([sys.executable, str(ROOT / "results" / "replay_eval.py"), str(run_dir), *map(str, args)],
+                          capture_output=True, text=True, timeout=600, cwd="/")  # fmt: skip
+    assert proc.returncode == check, proc.stderr
+    return proc
+
+
+def test_replay_eval_splits_cartpole_rewards_into_the_tasks_factors(trained):
+    # replay_eval.py asserts that the product of its four factors is the env's reward at every step
+    out = replay(trained, "--episodes", "2").stdout
+    returns = [float(line.split("return ")[1].split(";")[0]) for line in out.splitlines() if line.startswith("episode")]
+    assert returns == [round(r, 1) for r in read_json(trained / "eval.json")["returns"]]  # the evaluation's episodes
+    assert "all 2000 steps: mean reward" in out and "factors upright" in out
+
+
+def test_replay_eval_reacher_counts_the_steps_at_the_target(tmp_path):
+    run_script("ppo_baseline.py", *TINY[2:], "--env-id", "reacher-easy", "--num-iterations", "1", "--output-dir",
+               tmp_path, "--run-name", "r", "--eval-episodes", "2")  # fmt: skip
+    out = replay(tmp_path / "r", "--episodes", "2").stdout
+    episodes = [line for line in out.splitlines() if line.startswith("episode")]
+    assert len(episodes) == 2
+    for line, ret in zip(episodes, read_json(tmp_path / "r" / "eval.json")["returns"]):
+        # reacher-easy's reward is 1 with the finger inside the target and 0 outside: the return counts those steps
+        assert f"return {ret:.1f};" in line and (f"in {round(ret)} steps" in line)
+    assert "of 2 episodes reached the target" in out
+
+
+def test_replay_eval_refuses_other_tasks_and_a_run_without_model(trained, tmp_path):
+    assert "not found" in replay(tmp_path, check=1).stderr
+    shutil.copytree(trained, tmp_path / "r")
+    config = read_json(tmp_path / "r" / "config.json")
+    config["args"]["env_id"] = "walker-walk"
+    (tmp_path / "r" / "config.json").write_text(json.dumps(config))
+    assert "reads cartpole-balance and reacher-easy" in replay(tmp_path / "r", check=1).stderr
