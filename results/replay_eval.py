@@ -1,18 +1,19 @@
 """Replay the evaluation episodes of a saved policy and show where each loses its reward.
 
-    python results/replay_eval.py RUN_DIR [--episodes 16]
+    python results/replay_eval.py RUN_DIR [--episodes N]
 
-RUN_DIR is a run folder with model.pt (trained with --eval-episodes N or --save-model) on cartpole-balance or
-reacher-easy. The script runs the episodes of the run's --eval-episodes evaluation (the mean action, statistics
-frozen, episode k reset with seed + 1,000,000 + k, so the returns are eval.json's) and prints, per episode:
+RUN_DIR is a run folder on cartpole-balance or reacher-easy with model.pt (trained with --eval-episodes N or
+--save-model; without it, checkpoint.pt). The script replays the episodes of the run's own --eval-episodes
+evaluation (the mean action, statistics frozen, episode k reset with seed + 1,000,000 + k: the same returns;
+--episodes defaults to the run's --eval-episodes, or 16) and prints, per episode:
 
 - cartpole-balance: how often the cart reached the end of its rail (the slider's range is +-1.8) and the pole
   fell below horizontal, and over all steps the means of the four factors of dm_control's reward
   (suite/cartpole.py, Balance._get_reward): upright (1 + cos(pole angle)) / 2, centered (1 + tolerance(cart
   position, margin 2)) / 2, small_control (4 + tolerance(action, margin 1, quadratic)) / 5 and small_velocity
   (1 + tolerance(pole angular velocity, margin 5)) / 2; their product is checked against the env's reward.
-- reacher-easy: the first step with reward 1 (the finger inside the target), the steps with reward 1, and the
-  finger-to-target distance at the start and at the end.
+- reacher-easy: the first step with reward 1 (the finger touching the target: centres within the sum of their
+  radii), the steps with reward 1, and the finger-to-target distance at the start and at the end.
 """
 
 import argparse
@@ -71,6 +72,9 @@ def cartpole_report(episodes):
         f"the pole within 8 degrees of upright (cos > 0.99) in {(cos > 0.99).mean():.1%} of the steps, below"
         f" horizontal in {(cos < 0).mean():.1%}; mean |cart position| {np.abs(steps[:, 5]).mean():.2f}"
     )
+    lost = (1 - steps[:, 0]) * 1000 / len(steps)  # per step, in points of a 1000-step episode's return
+    print(f"points lost per episode: {lost.sum():.1f}, {lost[cos > 0.99].sum():.1f} of them with the pole within 8"
+          f" degrees of upright, {lost[cos <= 0.99].sum():.1f} in the other steps")  # fmt: skip
 
 
 def reacher_report(episodes, start_dists):
@@ -90,36 +94,40 @@ def reacher_report(episodes, start_dists):
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir", help="a cartpole-balance or reacher-easy run folder with config.json and model.pt")
-    parser.add_argument("--episodes", type=int, default=16, help="evaluation episodes to replay (default: 16)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes to replay (default: the run's, or 16)")
     opts = parser.parse_args()
-    model = os.path.join(opts.run_dir, "model.pt")
-    if not os.path.isfile(model):
-        raise SystemExit(f"error: {model} not found (train with --eval-episodes N or --save-model)")
-    agent, obs_rms, config = common.load_agent(opts.run_dir, torch.load(model, weights_only=True))
+    common.require(opts.episodes is None or opts.episodes >= 1, f"--episodes must be >= 1, got {opts.episodes}")
+    try:
+        agent, obs_rms, config = common.load_agent(opts.run_dir)  # statistics frozen, no gradients
+    except FileNotFoundError as e:
+        raise SystemExit(f"error: {e}") from None
     env_id = config["args"]["env_id"]
-    record = {"cartpole-balance": cartpole_step, "reacher-easy": reacher_step}.get(env_id)
-    if record is None:
+    step_stats = {"cartpole-balance": cartpole_step, "reacher-easy": reacher_step}.get(env_id)
+    if step_stats is None:
         raise SystemExit(
             f"error: {opts.run_dir} is a run on {env_id}; this script reads cartpole-balance and reacher-easy"
         )
-    obs_rms.frozen = True
+    num_episodes = opts.episodes or config["args"].get("eval_episodes") or 16
     env = make_env(env_id)
     physics = env.unwrapped._env.physics
     episodes, start_dists = [], []
-    for k in range(opts.episodes):
+    for k in range(num_episodes):
         raw, _ = env.reset(seed=config["args"]["seed"] + EVAL_SEED_OFFSET + k)
         start_dists.append(float(physics.finger_to_target_dist()) if env_id == "reacher-easy" else None)
         steps, done = [], False
         while not done:
-            with torch.no_grad():
-                mean, _ = agent.policy(torch.from_numpy(obs_rms.normalize(raw[None].astype(np.float64))))  # (1, act)
+            mean, _ = agent.policy(torch.from_numpy(obs_rms.normalize(raw[None].astype(np.float64))))  # (1, act_dim)
             action = np.clip(mean[0].numpy(), env.action_space.low, env.action_space.high)
             raw, reward, terminated, truncated, _ = env.step(action)
             done = terminated or truncated
-            steps.append(record(physics, action, reward))
+            steps.append(step_stats(physics, action, reward))
         episodes.append(np.array(steps))
-    print(f"{env_id}, {opts.run_dir}: {opts.episodes} evaluation episodes of the mean action")
-    cartpole_report(episodes) if env_id == "cartpole-balance" else reacher_report(episodes, start_dists)
+    env.close()
+    print(f"{env_id}, {opts.run_dir}: {num_episodes} evaluation episodes of the mean action")
+    if env_id == "cartpole-balance":
+        cartpole_report(episodes)
+    else:
+        reacher_report(episodes, start_dists)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ script's own evaluation), from model.pt or from the checkpoint.pt of a stopped r
 eval.json with its seeds, with the mean or sampled actions, and renders mp4 videos; results/replay_eval.py
 replays the evaluation's episodes."""
 
+import importlib.util
 import json
 import os
 import shutil
@@ -143,28 +144,46 @@ def replay(run_dir, *args, check=0):
     return proc
 
 
+def episode_returns(out):
+    return [float(line.split("return ")[1].split(";")[0]) for line in out.splitlines() if line.startswith("episode")]
+
+
+def own_evaluation(run_dir, episodes):
+    """The returns of the training script's --eval-episodes (eval.json may have been rewritten by evaluate.py)."""
+    agent, obs_rms, config = common.load_agent(run_dir)
+    args = config["args"]
+    return common.evaluate(args["env_id"], agent.policy, obs_rms, episodes, seed=args["seed"] + 1_000_000)[0]
+
+
 def test_replay_eval_splits_cartpole_rewards_into_the_tasks_factors(trained):
     # replay_eval.py asserts that the product of its four factors is the env's reward at every step
-    out = replay(trained, "--episodes", "2").stdout
-    returns = [float(line.split("return ")[1].split(";")[0]) for line in out.splitlines() if line.startswith("episode")]
-    assert returns == [round(r, 1) for r in read_json(trained / "eval.json")["returns"]]  # the evaluation's episodes
+    out = replay(trained).stdout  # the run's 2 evaluation episodes by default
+    assert episode_returns(out) == [round(r, 1) for r in own_evaluation(trained, 2)]
     assert "all 2000 steps: mean reward" in out and "factors upright" in out
+
+
+def test_replay_eval_counts_each_rise_of_a_condition():
+    spec = importlib.util.spec_from_file_location("replay_eval", ROOT / "results" / "replay_eval.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    for flags, rises in [([0, 0, 0], 0), ([1, 1, 0], 1), ([0, 1, 1, 0, 1], 2), ([1, 0, 1, 0, 1], 3)]:
+        assert module.rising_edges(np.array(flags, dtype=bool)) == rises
 
 
 def test_replay_eval_reacher_counts_the_steps_at_the_target(tmp_path):
     run_script("ppo_baseline.py", *TINY[2:], "--env-id", "reacher-easy", "--num-iterations", "1", "--output-dir",
                tmp_path, "--run-name", "r", "--eval-episodes", "2")  # fmt: skip
-    out = replay(tmp_path / "r", "--episodes", "2").stdout
-    episodes = [line for line in out.splitlines() if line.startswith("episode")]
-    assert len(episodes) == 2
-    for line, ret in zip(episodes, read_json(tmp_path / "r" / "eval.json")["returns"]):
-        # reacher-easy's reward is 1 with the finger inside the target and 0 outside: the return counts those steps
-        assert f"return {ret:.1f};" in line and (f"in {round(ret)} steps" in line)
-    assert "of 2 episodes reached the target" in out
+    out = replay(tmp_path / "r").stdout
+    expected = own_evaluation(tmp_path / "r", 2)
+    assert episode_returns(out) == [round(r, 1) for r in expected] and sum(expected) > 0  # seed 1 touches the target
+    for line, ret in zip([line for line in out.splitlines() if line.startswith("episode")], expected):
+        # reacher-easy's reward is 1 while the finger touches the target, else 0: the return counts those steps
+        assert f"in {round(ret)} steps" in line
+    assert f"{sum(r > 0 for r in expected)} of 2 episodes reached the target" in out
 
 
-def test_replay_eval_refuses_other_tasks_and_a_run_without_model(trained, tmp_path):
-    assert "not found" in replay(tmp_path, check=1).stderr
+def test_replay_eval_refuses_other_tasks_and_a_run_without_a_policy(trained, tmp_path):
+    assert "error:" in replay(tmp_path, check=1).stderr
     shutil.copytree(trained, tmp_path / "r")
     config = read_json(tmp_path / "r" / "config.json")
     config["args"]["env_id"] = "walker-walk"
