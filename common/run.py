@@ -415,9 +415,11 @@ class RunLogger:
             )  # fmt: skip
             self.wandb.define_metric("global_step")
             self.wandb.define_metric("*", step_metric="global_step")  # x-axis: env steps, as TensorBoard
-        # SIGINT too: a process started with `&` from a script inherits SIGINT ignored, and Ctrl-C must still stop it
+        # SIGINT too: a process started with `&` from a script inherits SIGINT ignored, and Ctrl-C must still stop it;
+        # and unblocked: a blocked signal mask is inherited too, and would hold either signal back until the run ended
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _interrupt)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
         tty = sys.stdout.isatty()
         self.lines, self.last_line = not args.quiet and not tty, -math.inf  # progress lines, not a bar
         self.by_steps = args.total_timesteps > 0  # which budget ends the run

@@ -118,6 +118,23 @@ def test_ctrl_c_or_sigterm_leaves_a_readable_run_folder(sig, runs_dir):
     assert len(rows) >= 2 and result["iterations"] == len(rows)
 
 
+def test_ctrl_c_stops_a_run_started_with_the_signals_blocked(runs_dir):
+    """A blocked signal mask is inherited through fork and exec: the script unblocks SIGINT and SIGTERM itself,
+    else a Ctrl-C would stay pending and the run go on to its end (exit 0)."""
+    blocked = {signal.SIGINT, signal.SIGTERM}
+    cmd = [sys.executable, str(ROOT / "ppo_trajkl.py"), *TINY, "--num-iterations", "100", "--output-dir", str(runs_dir)]
+    proc = subprocess.Popen([*cmd, "--run-name", "r"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.pthread_sigmask(signal.SIG_BLOCK, blocked))  # fmt: skip
+    deadline = time.time() + 600
+    while not ((runs_dir / "r" / "metrics.csv").exists() and len(read_metrics(runs_dir / "r")) >= 1):
+        assert time.time() < deadline and proc.poll() is None, "no row"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 130, stderr
+    assert read_json(runs_dir / "r" / "result.json")["error"].startswith("interrupted at iteration")
+
+
 def test_help_documents_every_field():
     proc = run_script("ppo_trajkl.py", "--help")
     for flag in ("--env-id", "--num-envs", "--kl-estimator", "--c0", "--value-epochs", "--kl-rollback"):

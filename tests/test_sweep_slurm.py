@@ -6,10 +6,11 @@ The requeue test takes minutes: SLURM signals a task at its time limit in steps 
 a requeued task for a while (cred_expire, 10 s in tests/slurm_cluster.py) before it starts it again.
 """
 
+import math
 import re
 
 import pytest
-from conftest import read_json
+from conftest import read_json, read_metrics, run_script
 from slurm_cluster import SlurmCluster, missing
 from test_sweep import TINY_RUN, sh, snapshot
 from test_sweep_faults import make_repo, run
@@ -86,17 +87,31 @@ def test_an_output_dir_with_spaces_quotes_and_hashes_reaches_sbatch_intact(clust
     assert (out / "slurm" / f"{job}_0.out").exists(), sorted(p.name for p in (out / "slurm").iterdir())
 
 
+def iterations_for(seconds, tmp_path):
+    """How many iterations of the requeue test's run take about `seconds` of compute on this machine, from a
+    short run of the same command (the median of its iterations' rollout_s + update_s)."""
+    out = tmp_path / "timing"
+    run_script("ppo_baseline.py", "--env-id", "cartpole-balance", "--num-envs", "2", "--num-iterations", "6",
+               "--threads", "1", "--quiet", "--output-dir", out, "--run-name", "t")  # fmt: skip
+    rows = read_metrics(out / "t")
+    per_iteration = sorted(float(r["rollout_s"]) + float(r["update_s"]) for r in rows)[len(rows) // 2]
+    return math.ceil(seconds / per_iteration)
+
+
 def test_a_real_run_at_its_time_limit_requeues_and_completes_from_its_checkpoint(cluster, tmp_path):
     """ppo_baseline.py itself (a few minutes): a 2-minute limit, signalled 40 s before it, checkpoints every
     iteration; the run ends completed, resumed at least once, with every iteration once in metrics.csv.
 
     SLURM checks time limits about every 30 s and may signal up to 60 s early: under a 1-minute limit, an
     allocation that starts just before a check is signalled at once and never progresses (seen with a short
-    cred_expire). Under 2 minutes each allocation here ran about 58 s, 44-49 iterations."""
+    cred_expire). Under 2 minutes an allocation ran 58-65 s before its signal, or to its end, so the run is
+    sized to about 180 s of compute on this machine (at least 100 iterations), measured by a short run beside
+    whatever else runs: a fixed 100 iterations took 53 s on a quiet machine and finished in one allocation."""
     out = tmp_path / "sweep"
     run_dir = out / "cartpole-balance__ppo_baseline__1"
+    n = max(100, iterations_for(180, tmp_path))
     sh("sweep_slurm.sh", "--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "1", "--output-dir", out,
-       "--time", "2", "--signal-seconds", "40", "--", "--num-envs", "2", "--num-iterations", "100",
+       "--time", "2", "--signal-seconds", "40", "--", "--num-envs", "2", "--num-iterations", n,
        "--checkpoint-every", "1", check=0, env={"SLURM_CONF": cluster.env["SLURM_CONF"]})  # fmt: skip
     cluster.wait_jobs_done(timeout=900)
     log = (run_dir / "run.log").read_text()
@@ -104,7 +119,7 @@ def test_a_real_run_at_its_time_limit_requeues_and_completes_from_its_checkpoint
     attempts = log.split("=== run_one 20")[1:]
     assert len(attempts) >= 2 and " --resume" in attempts[-1] and " --overwrite" not in log, log[-3000:]
     iterations = [row.split(",")[0] for row in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
-    assert iterations == [str(i) for i in range(1, 101)]
+    assert iterations == [str(i) for i in range(1, n + 1)]
     assert not (run_dir / "checkpoint.pt").exists()
     slurm_out = next((out / "slurm").glob("*.out")).read_text()
     assert "requeueing job" in slurm_out, slurm_out
