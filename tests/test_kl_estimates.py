@@ -67,7 +67,8 @@ def test_it_reports_each_run_then_all_of_them_and_refuses_other_runs(tmp_path):
     assert f"{a}: 6 batches, 4 ended by the criterion, 2 by the cap" in proc.stdout
     assert "all 2 runs: 9 batches, 6 ended by the criterion, 3 by the cap" in proc.stdout
     assert "kept k3 above 2 delta: none" in proc.stdout  # b's
-    assert "all 1 runs" not in script(a, f"{a}/").stdout  # one folder named twice is one run
+    twice = script(a, f"{a}/").stdout  # one folder named twice is one run
+    assert twice.count("6 batches") == 1 and "all 2 runs" not in twice
     missing = write_run(tmp_path / "baseline", extra=("kl_kept", "kl_cap_hit", "delta"))
     proc = script(missing)
     assert proc.returncode != 0 and "lacks a value of" in proc.stderr
