@@ -229,34 +229,41 @@ def _write_json(path, obj):
     os.replace(tmp, path)
 
 
-_DEFERRED = {"depth": 0, "signum": None}  # _signals_deferred(): nesting depth, the signal that came meanwhile
+_SIGNAL = {"depth": 0, "signum": None}  # _signals_deferred()'s nesting depth; the signal received, until acted on
 
 
 def _interrupt(signum, frame):
     """SIGTERM (kill, timeout, a SLURM time limit) and SIGINT end a run as Ctrl-C does: a readable, incomplete
     folder. The first disarms both, so that a second (on a SLURM time limit the script gets SIGTERM, then the
     SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json. Inside _signals_deferred()
-    the stop waits for the end of the block."""
+    the stop waits for the end of the block. The signal is kept until the run stops: see _stop_if_signalled()."""
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, _ignore)
-    if _DEFERRED["depth"]:
-        _DEFERRED["signum"] = signum
-        return
-    raise KeyboardInterrupt(signal.Signals(signum).name)
+    _SIGNAL["signum"] = signum
+    if not _SIGNAL["depth"]:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _stop_if_signalled():
+    """Raise the KeyboardInterrupt of a signal received and not yet acted on. The handler's own raise can be lost:
+    C code that calls back into Python and then clears the error drops it. Indexing a NumPy string array does,
+    about one time in two (numpy 2.4), and dm_control does that in every observation of cartpole. The disarmed
+    handler would not fire again and the run would go on to its end, so the loop checks at every iteration."""
+    if _SIGNAL["signum"] is not None:
+        raise KeyboardInterrupt(signal.Signals(_SIGNAL["signum"]).name)
 
 
 @contextlib.contextmanager
 def _signals_deferred():
     """A SIGTERM or SIGINT inside the block stops the run at its end: a metrics.csv row and the snapshot of its
     iteration (what the checkpoint at the stop saves) change together, so the checkpoint is of the last row."""
-    _DEFERRED["depth"] += 1
+    _SIGNAL["depth"] += 1
     try:
         yield
     finally:
-        _DEFERRED["depth"] -= 1
-    if _DEFERRED["depth"] == 0 and _DEFERRED["signum"] is not None:
-        signum, _DEFERRED["signum"] = _DEFERRED["signum"], None
-        raise KeyboardInterrupt(signal.Signals(signum).name)
+        _SIGNAL["depth"] -= 1
+    if _SIGNAL["depth"] == 0:
+        _stop_if_signalled()
 
 
 def _ignore(signum, frame):
@@ -510,6 +517,7 @@ class RunLogger:
         """1, 2, ..., num_iterations, remembered for error messages; with --total-timesteps, until the first
         logged batch that reaches it instead."""
         while (self.env_steps < self.total) if self.by_steps else (self.iteration < num_iterations):
+            _stop_if_signalled()
             self.iteration += 1
             yield self.iteration
         self.wait_value_fit()  # the last row
@@ -644,6 +652,9 @@ class RunLogger:
         return self
 
     def __exit__(self, exc_type, exc, tb):
+        signum, _SIGNAL["signum"] = _SIGNAL["signum"], None  # acted on here: nothing below raises it again
+        if exc_type is None and signum is not None:  # its raise was lost after the last check: stop as it would have
+            exc_type, exc = KeyboardInterrupt, KeyboardInterrupt(signal.Signals(signum).name)
         if self.pending is not None:  # a row whose value fit was in progress: complete it as without --overlap-value
             try:
                 self.wait_value_fit()

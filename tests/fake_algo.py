@@ -59,8 +59,9 @@ def main():
         for name in set(os.listdir(run_dir)) - SWEEP_FILES:
             os.remove(os.path.join(run_dir, name))
     write_json(path["config.json"], {"algo": "fake_algo", "args": vars(a)})
-    with open(os.path.join(run_dir, "pid"), "w") as f:
+    with open(os.path.join(run_dir, "pid.tmp"), "w") as f:  # renamed whole: a test never reads it half-written
         f.write(str(os.getpid()))
+    os.replace(os.path.join(run_dir, "pid.tmp"), os.path.join(run_dir, "pid"))
 
     stop = []
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -135,6 +135,41 @@ def test_ctrl_c_stops_a_run_started_with_the_signals_blocked(runs_dir):
     assert read_json(runs_dir / "r" / "result.json")["error"].startswith("interrupted at iteration")
 
 
+# ppo_trajkl.py run in-process, its second rollout preceded by a SIGINT whose KeyboardInterrupt is lost, as
+# C code that calls back into Python and clears the error loses it (indexing a NumPy string array, in every
+# cartpole observation of dm_control, did so for about 1 in 2 signals that landed there)
+LOST_RAISE = """
+import runpy, signal, sys
+sys.path.insert(0, sys.argv[1])
+import common
+collect, calls = common.collect_episodes, []
+def collect_after_a_lost_raise(*args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:
+        try:
+            signal.raise_signal(signal.SIGINT)  # the handler runs at once, inside this try
+        except KeyboardInterrupt:
+            pass
+    return collect(*args, **kwargs)
+common.collect_episodes = collect_after_a_lost_raise
+sys.argv = [sys.argv[1] + "/ppo_trajkl.py", *sys.argv[2:]]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+@pytest.mark.parametrize("iterations", [5, 2])
+def test_a_signal_whose_raise_was_lost_stops_the_run(iterations, runs_dir):
+    """The run stops at the next iteration (5), or as it ends if that was the last (2): exit 130, not its end."""
+    args = [*TINY, "--num-iterations", str(iterations), "--output-dir", str(runs_dir), "--run-name", "r"]
+    proc = subprocess.run([sys.executable, "-c", LOST_RAISE, str(ROOT), *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 130, proc.stderr
+    result = read_json(runs_dir / "r" / "result.json")
+    assert result["completed"] is False and result["error"] == "interrupted at iteration 2 (SIGINT)"
+    assert len(read_metrics(runs_dir / "r")) == result["iterations"] == 2  # iteration 2 was done before the stop
+    assert read_json(runs_dir / "r" / "checkpoint.json")["iteration"] == 2
+
+
 def test_help_documents_every_field():
     proc = run_script("ppo_trajkl.py", "--help")
     for flag in ("--env-id", "--num-envs", "--kl-estimator", "--c0", "--value-epochs", "--kl-rollback"):
