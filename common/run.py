@@ -246,9 +246,9 @@ def _interrupt(signum, frame):
 
 def _stop_if_signalled():
     """Raise the KeyboardInterrupt of a signal received and not yet acted on. The handler's own raise can be lost:
-    C code that calls back into Python and then clears the error drops it. Indexing a NumPy string array does,
-    about one time in two (numpy 2.4), and dm_control does that in every observation of cartpole. The disarmed
-    handler would not fire again and the run would go on to its end, so the loop checks at every iteration."""
+    C code that calls back into Python and then clears the error drops it. Indexing a NumPy string array dropped
+    about half of those that came during it (numpy 2.4), and dm_control does that in every cartpole observation.
+    The disarmed handler would not fire again and the run would go on to its end: the loop checks every iteration."""
     if _SIGNAL["signum"] is not None:
         raise KeyboardInterrupt(signal.Signals(_SIGNAL["signum"]).name)
 
