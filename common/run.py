@@ -248,7 +248,8 @@ def _stop_if_signalled():
     """Raise the KeyboardInterrupt of a signal received and not yet acted on. The handler's own raise can be lost:
     C code that calls back into Python and then clears the error drops it. Indexing a NumPy string array dropped
     about half of those that came during it (numpy 2.4), and dm_control does that in every cartpole observation.
-    The disarmed handler would not fire again and the run would go on to its end: the loop checks every iteration."""
+    The disarmed handler would not fire again and the run would go on to its end, so the signal is checked again
+    at the end of every _signals_deferred() block (each iteration's log()) and when the run exits."""
     if _SIGNAL["signum"] is not None:
         raise KeyboardInterrupt(signal.Signals(_SIGNAL["signum"]).name)
 
@@ -517,7 +518,6 @@ class RunLogger:
         """1, 2, ..., num_iterations, remembered for error messages; with --total-timesteps, until the first
         logged batch that reaches it instead."""
         while (self.env_steps < self.total) if self.by_steps else (self.iteration < num_iterations):
-            _stop_if_signalled()
             self.iteration += 1
             yield self.iteration
         self.wait_value_fit()  # the last row

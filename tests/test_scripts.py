@@ -135,34 +135,42 @@ def test_ctrl_c_stops_a_run_started_with_the_signals_blocked(runs_dir):
     assert read_json(runs_dir / "r" / "result.json")["error"].startswith("interrupted at iteration")
 
 
-# ppo_trajkl.py run in-process, its second rollout preceded by a SIGINT whose KeyboardInterrupt is lost, as
-# C code that calls back into Python and clears the error loses it (indexing a NumPy string array, in every
-# cartpole observation of dm_control, did so for about 1 in 2 signals that landed there)
+# ppo_trajkl.py run in-process with one call of a `common` function preceded by a SIGINT whose KeyboardInterrupt
+# is lost, as C code that calls back into Python and clears the error loses it (creating NumPy string scalars, in
+# every cartpole observation of dm_control, did so for about half of the signals that landed there)
 LOST_RAISE = """
 import runpy, signal, sys
-sys.path.insert(0, sys.argv[1])
+root, name, call = sys.argv[1], sys.argv[2], int(sys.argv[3])
+sys.path.insert(0, root)
 import common
-collect, calls = common.collect_episodes, []
-def collect_after_a_lost_raise(*args, **kwargs):
+original, calls = getattr(common, name), []
+def after_a_lost_raise(*args, **kwargs):
     calls.append(1)
-    if len(calls) == 2:
+    if len(calls) == call:
         try:
             signal.raise_signal(signal.SIGINT)  # the handler runs at once, inside this try
         except KeyboardInterrupt:
             pass
-    return collect(*args, **kwargs)
-common.collect_episodes = collect_after_a_lost_raise
-sys.argv = [sys.argv[1] + "/ppo_trajkl.py", *sys.argv[2:]]
+    return original(*args, **kwargs)
+setattr(common, name, after_a_lost_raise)
+sys.argv = [root + "/ppo_trajkl.py", *sys.argv[4:]]
 runpy.run_path(sys.argv[0], run_name="__main__")
 """
 
 
-@pytest.mark.parametrize("iterations", [5, 2])
-def test_a_signal_whose_raise_was_lost_stops_the_run(iterations, runs_dir):
-    """The run stops at the next iteration (5), or as it ends if that was the last (2): exit 130, not its end."""
-    args = [*TINY, "--num-iterations", str(iterations), "--output-dir", str(runs_dir), "--run-name", "r"]
-    proc = subprocess.run([sys.executable, "-c", LOST_RAISE, str(ROOT), *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=600)  # fmt: skip
+@pytest.mark.parametrize(
+    "name, call, args",
+    [
+        ("collect_episodes", 2, ["--num-iterations", "5"]),  # in iteration 2's rollout: stops once it is logged
+        # in its update, its value fit in a thread: the row is completed at the stop, and the stop not raised again
+        ("kl_early_stopping", 2, ["--num-iterations", "5", "--overlap-value", "--threads", "2"]),
+        ("save_and_evaluate", 1, ["--num-iterations", "2", "--eval-episodes", "1"]),  # after the last iteration
+    ],
+)
+def test_a_signal_whose_raise_was_lost_stops_the_run(name, call, args, runs_dir):
+    cmd = [sys.executable, "-c", LOST_RAISE, str(ROOT), name, str(call), *TINY, *args, "--output-dir", str(runs_dir),
+           "--run-name", "r"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 130, proc.stderr
     result = read_json(runs_dir / "r" / "result.json")
     assert result["completed"] is False and result["error"] == "interrupted at iteration 2 (SIGINT)"
