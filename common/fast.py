@@ -28,16 +28,17 @@ def _to_float32(out, batch_shape):
 def fast_forward(fn, bf16, compile_):
     """obs (..., obs_dim) -> fn(obs) with fn's matmuls in bfloat16 (bf16) and/or fn torch.compiled (compile_),
     outputs in float32. The input is flattened to (rows, obs_dim), so that one compiled graph (dynamic in the
-    rows) serves the rollout's (T, N) batch, the flat (M,) batch and the N final observations alike."""
-
-    def forward(obs):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            return fn(obs)
-
-    inner = torch.compile(forward, dynamic=True) if compile_ else forward
+    rows) serves the rollout's (T, N) batch, the flat (M,) batch and the N final observations alike.
+    fn itself is compiled (Agent.policy, Agent.value: one code object, so one cache, per network) and autocast
+    wraps it from outside: a shared wrapper compiled in its place would be one code object for both networks,
+    whose guards on fn fail at every switch between them, until dynamo's recompile limit sends both to eager."""
+    inner = torch.compile(fn, dynamic=True) if compile_ else fn
 
     def call(obs):
-        return _to_float32(inner(obs.reshape(-1, obs.shape[-1])), obs.shape[:-1])
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            # detach(): a view's _base is guarded (a new graph per base shape); observations are never differentiated
+            out = inner(obs.reshape(-1, obs.shape[-1]).detach())
+        return _to_float32(out, obs.shape[:-1])
 
     return call
 
@@ -57,12 +58,17 @@ def speed_up(agent, args):
     start = time.perf_counter()
     if args.compile:
         obs_dim = agent.critic[0].in_features
-        dummy = torch.zeros(8, obs_dim)  # no RNG drawn: a compiled run's numbers do not depend on this
-        for net in (agent.policy, agent.value):
-            with torch.no_grad():
-                net(dummy)
-            out = net(dummy)
-            sum(o.sum() for o in (out if isinstance(out, tuple) else (out,))).backward()
+        # No RNG drawn: a compiled run's numbers do not depend on this. Inductor splits the rows at 4096 (a graph
+        # each side) and specialises a row count equal to a weight's size (dynamo's duck sizing): so two primes, one
+        # each side of 4096 and above any layer's size, build every graph a run needs (the flat batch and rollout of
+        # DMC's 16000 rows, Gymnasium's shorter batches, the N final observations).
+        for rows in (1009, 16411):
+            dummy = torch.zeros(rows, obs_dim)
+            for net in (agent.policy, agent.value):
+                with torch.no_grad():
+                    net(dummy)
+                out = net(dummy)
+                sum(o.sum() for o in (out if isinstance(out, tuple) else (out,))).backward()
         for p in agent.parameters():  # the warm-up's gradients: every step zeroes them anyway
             p.grad = None
     return {"fast_path": {"bf16": args.bf16, "compile": args.compile, "compile_s": time.perf_counter() - start}}

@@ -168,3 +168,27 @@ def test_overlap_value_checkpoints_resume_bit_for_bit(runs_dir):
     run_script("ppo_baseline.py", *argv, "--run-name", "cut", "--overlap-value", "--resume")
     assert strip(read_metrics(folder)) == strip(read_metrics(runs_dir / "plain"))
     assert read_json(folder / "result.json")["completed"] and not (folder / "checkpoint.pt").exists()
+
+
+@pytest.mark.parametrize("obs_dim", [8, 17])  # 8: ball_in_cup, whose obs size was the warm-up's row count
+def test_compile_builds_every_graph_before_the_run(obs_dim):
+    """--compile: each network is its own compiled function, built (with and without gradients, dynamic in the rows)
+    by speed_up, so that the run's calls of any batch size compile nothing more and never reach dynamo's recompile
+    limit (after which the networks run eager)."""
+    from torch._dynamo.utils import counters
+
+    counters.clear()
+    agent = ppo_trajkl.Agent(obs_dim, 2, (256, 256), (256, 256))
+    common.speed_up(agent, ppo_trajkl.Args(compile=True))
+    built = counters["stats"]["unique_graphs"]
+    assert 0 < built <= 8  # two networks, with and without gradients, rows each side of 4096
+    # N = 16: the rollout's (T, N), the flat batch (M,), the final observations (N,). (A row count of 1 or equal to a
+    # layer's size would be one more graph each: dynamo specialises those.)
+    for shape in [(1000, 16), (16000,), (16,), (700, 16), (9000,), (300,), (200, 16)]:
+        obs = torch.randn(*shape, obs_dim)
+        for net in (agent.policy, agent.value):
+            with torch.no_grad():
+                net(obs)
+            out = net(obs)
+            sum(o.sum() for o in (out if isinstance(out, tuple) else (out,))).backward()
+    assert counters["stats"]["unique_graphs"] == built
