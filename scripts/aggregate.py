@@ -58,19 +58,20 @@ import sweep_state  # noqa: E402  (env names and the paper's tasks: one spelling
 PAPER_TASKS = tuple(sweep_state.paper_tasks())
 # Column order of the tables: the paper's method first, then the baselines in the paper's Table 2 order
 ALGO_ORDER = ("ppo_trajkl", "ppo_baseline", "alphappo", "espo", "rpo", "spo", "spu", "trpo", "tr_ppo_rb")
-# The paper's Table 2 (mean, std over 10 seeds) for the five tasks of its text's excerpt; PPO is ppo_trajkl
-PAPER_TABLE2 = {
-    "cartpole-balance": {"ppo_trajkl": (748, 58), "alphappo": (597, 70), "espo": (625, 119), "rpo": (646, 99),
-                         "spo": (697, 138), "spu": (700, 75), "trpo": (655, 141), "tr_ppo_rb": (732, 161)},
-    "cheetah-run": {"ppo_trajkl": (596, 35), "alphappo": (567, 13), "espo": (339, 61), "rpo": (605, 15),
-                    "spo": (685, 26), "spu": (586, 8), "trpo": (513, 26), "tr_ppo_rb": (526, 10)},
-    "reacher-easy": {"ppo_trajkl": (953, 6), "alphappo": (961, 5), "espo": (693, 263), "rpo": (957, 9),
-                     "spo": (949, 6), "spu": (966, 5), "trpo": (923, 53), "tr_ppo_rb": (946, 7)},
-    "walker-stand": {"ppo_trajkl": (964, 3), "alphappo": (977, 2), "espo": (805, 131), "rpo": (968, 2),
-                     "spo": (963, 3), "spu": (968, 5), "trpo": (974, 1), "tr_ppo_rb": (970, 2)},
-    "walker-walk": {"ppo_trajkl": (902, 61), "alphappo": (821, 85), "espo": (506, 142), "rpo": (915, 17),
-                    "spo": (938, 8), "spu": (923, 14), "trpo": (835, 93), "tr_ppo_rb": (788, 102)},
-}  # fmt: skip
+# The paper's Table 2 (mean, std over 10 seeds; PPO is ppo_trajkl): task,algo,mean,std, copied from the paper
+PAPER_CSV = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results", "paper_table2.csv")
+
+
+def read_paper_table(path=PAPER_CSV):
+    """{task: {algo: (mean, std)}} of the paper's Table 2."""
+    table = defaultdict(dict)
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            table[row["task"]][row["algo"]] = (float(row["mean"]), float(row["std"]))
+    return dict(table)
+
+
+PAPER_TABLE2 = read_paper_table()
 DMC_MAX_RETURN = 1000.0  # DMC rewards are in [0, 1] per step over 1000 steps
 # Arguments that do not change what a run computes (ignored when telling why two runs are duplicates)
 RUN_LOCAL_ARGS = {"env_id", "seed", "output_dir", "run_name", "quiet", "track", "wandb_project", "wandb_entity",
@@ -99,6 +100,13 @@ class Run:
     @property
     def final_score(self):
         return self.result.get("final_score")
+
+    @property
+    def eval_score(self):
+        """Mean return of the saved policy's mean action (eval.json, else result.json's copy), or None."""
+        summary, _ = sweep_state.read_json_object(os.path.join(self.path, "eval.json"))
+        score = (summary or {}).get("return_mean", self.result.get("eval_return_mean"))
+        return score if isinstance(score, (int, float)) and math.isfinite(score) else None
 
 
 env_name = sweep_state.env_name  # `dm_control/cheetah-run-v0` -> `cheetah-run`, as run names spell it
@@ -379,33 +387,85 @@ def write_table_csv(path, table, envs, groups):
             w.writerow(row)
 
 
-def paper_markdown(table, envs, groups, runs):
-    """Ours beside the paper's Table 2 for the cells its excerpt has; None when no group matches one."""
-    lines = [
-        "Final score, ours (mean ± std over the completed runs) beside the paper's Table 2 (mean ± std over 10 "
-        "seeds); diff = (ours - paper) / paper std. Mean K: policy steps per iteration, mean over iterations "
-        "and runs (± std over runs); wall time: mean per run.",
-        "",
-        "| Environment | group | ours | runs | paper | diff | mean K | wall time |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    found = False
+def _paper_cells(table, envs, groups, runs):
+    """{(env, group): (paper mean, paper std, our training mean, our eval mean or None, n)} for the cells the paper
+    has (a group is matched to the paper's column by its algorithm)."""
+    cells = {}
     for env in envs:
         for g in groups:
             algo = g.split(" ")[0]
             if (env, g) not in table or algo not in PAPER_TABLE2.get(env, {}):
                 continue
-            found = True
-            mean, std, n, _ = table[(env, g)]
-            p_mean, p_std = PAPER_TABLE2[env][algo]
-            cell = [r for r in runs if r.env == env and r.group == g]
-            ks = [mean_policy_steps(r) for r in cell]
-            wall = np.mean([r.result.get("wall_time_s") or float("nan") for r in cell]) / 60
-            lines.append(
-                f"| {env} | {g} | {mean:.0f} ± {std:.0f} | {n} | {p_mean} ± {p_std} | {(mean - p_mean) / p_std:+.1f} "
-                f"| {np.mean(ks):.1f} ± {np.std(ks):.1f} | {wall:.0f} min |"
-            )
-    return "\n".join(lines) + "\n" if found else None
+            evals = [r.eval_score for r in runs if r.env == env and r.group == g]
+            ours_eval = float(np.mean(evals)) if evals and None not in evals else None
+            cells[(env, g)] = (*PAPER_TABLE2[env][algo], table[(env, g)][0], ours_eval, table[(env, g)][2])
+    return cells
+
+
+def _spearman(xs, ys):
+    """Spearman's rank correlation of two equal-length sequences (None below 3 items)."""
+    from scipy.stats import spearmanr
+
+    return float(spearmanr(xs, ys).statistic) if len(xs) >= 3 else None
+
+
+def paper_markdown(table, envs, groups, runs):
+    """Table 2 as the paper prints it (tasks x algorithms): ours beside the paper's mean ± std, for the training score
+    and the mean-action evaluation; per task, the rank correlation of the algorithms' order with the paper's; which
+    of the two scores the paper's resemble; then per cell the runs, mean K and wall time. None without a cell."""
+    cells = _paper_cells(table, envs, groups, runs)
+    if not cells:
+        return None
+    cols = [g for g in groups if any((e, g) in cells for e in envs)]
+    rows = [e for e in envs if any((e, g) in cells for g in cols)]
+    has_eval = any(c[3] is not None for c in cells.values())
+    lines = [
+        "Ours beside the paper's Table 2 (mean ± std over 10 seeds): each cell `ours (paper)`, ours the mean over "
+        "our completed runs; `*` marks a cell more than 2 of the paper's std from it. Training: the final score (mean "
+        "return of the N training episodes, stochastic actions, over the last 15% of iterations). Mean action: the "
+        "saved final policy's deterministic mean action, 16 episodes, observation statistics frozen (eval.json). "
+        "rho: Spearman's rank correlation of the algorithms' order in that row with the paper's.",
+        "",
+    ]
+    for name, idx in [("Training score", 2)] + ([("Mean-action evaluation", 3)] if has_eval else []):
+        lines += [f"**{name}**", "", "| Environment | " + " | ".join(cols) + " | rho |", "|---" * (len(cols) + 2) + "|"]
+        within, ratios = [], []
+        for env in rows:
+            texts, ours, paper = [], [], []
+            for g in cols:
+                c = cells.get((env, g))
+                if c is None or c[idx] is None:
+                    texts.append("—")
+                    continue
+                p_mean, p_std, value = c[0], c[1], c[idx]
+                far = abs(value - p_mean) > 2 * p_std
+                texts.append(f"{value:.0f}{'*' if far else ''} ({p_mean:.0f} ± {p_std:.0f})")
+                ours.append(value)
+                paper.append(p_mean)
+                within.append(not far)
+                ratios.append(value / p_mean)
+            rho = _spearman(ours, paper)
+            lines.append(f"| {env} | " + " | ".join(texts) + f" | {_fmt(rho, '+.2f')} |")
+        lines += ["", f"{name}: {sum(within)} of {len(within)} cells within 2 std of the paper's; ours / paper: "
+                  f"median {np.median(ratios):.2f}, range {min(ratios):.2f}-{max(ratios):.2f}.", ""]  # fmt: skip
+    lines += [
+        "Per cell: ours (mean ± std over runs), diff = (ours - paper) / paper std, mean K (policy steps per iteration, "
+        "mean over iterations and runs, ± std over runs), wall time (mean per run).",
+        "",
+        "| Environment | group | ours | mean action | runs | paper | diff | mean K | wall time |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (env, g), (p_mean, p_std, _, ours_eval, n) in cells.items():
+        mean, std = table[(env, g)][:2]
+        cell = [r for r in runs if r.env == env and r.group == g]
+        ks = [k for k in (mean_policy_steps(r) for r in cell) if k is not None]
+        k_text = f"{np.mean(ks):.1f} ± {np.std(ks):.1f}" if ks else "—"
+        wall = np.mean([r.result.get("wall_time_s") or float("nan") for r in cell]) / 60
+        lines.append(
+            f"| {env} | {g} | {mean:.0f} ± {std:.0f} | {_fmt(ours_eval, '.0f')} | {n} | {p_mean:.0f} ± {p_std:.0f} "
+            f"| {(mean - p_mean) / p_std:+.1f} | {k_text} | {wall:.0f} min |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def mean_policy_steps(run):
@@ -416,8 +476,17 @@ def mean_policy_steps(run):
     return float(np.nanmean(k))
 
 
+def common_dmc_tasks(runs, groups):
+    """The DMC tasks that every group has run: the only ones an aggregate may pool, so that no group's IQM is over
+    fewer (or easier) tasks than another's."""
+    sets = [{r.env for r in runs if r.group == g and is_dmc(r.env)} for g in groups]
+    return sorted(set.intersection(*sets), key=env_sort_key) if sets else []
+
+
 def aggregate_rows(runs, groups, reps, seed):
-    """One row per group: IQM and mean of the normalised score with 95% CIs, return mean +- std, mean K."""
+    """One row per group: IQM and mean of the normalised score with 95% CIs over the tasks every group has (the
+    training score, and the mean-action evaluation where every such run has one), return mean +- std, mean K."""
+    pooled_tasks = common_dmc_tasks(runs, groups)
     rows = []
     for g in groups:
         mine = [r for r in runs if r.group == g]
@@ -425,9 +494,13 @@ def aggregate_rows(runs, groups, reps, seed):
         for r in mine:
             by_env[r.env].append(r)
         envs = sorted(by_env, key=env_sort_key)
-        normalised = [np.array([normalise(e, r.final_score) for r in by_env[e]]) for e in envs if is_dmc(e)]
+        normalised = [np.array([normalise(e, r.final_score) for r in by_env[e]]) for e in pooled_tasks]
         counts = [len(by_env[e]) for e in envs]
         stats = bootstrap_ci(normalised, reps=reps, seed=seed) if normalised else None
+        evals = [[r.eval_score for r in by_env[e]] for e in pooled_tasks]
+        has_eval = bool(evals) and all(x is not None for t in evals for x in t)
+        evals = [np.array([normalise(e, x) for x in t]) for e, t in zip(pooled_tasks, evals)] if has_eval else []
+        eval_stats = bootstrap_ci(evals, reps=reps, seed=seed) if evals else None
         task_means = [np.mean([r.final_score for r in by_env[e]]) for e in envs]
         task_stds = [np.std([r.final_score for r in by_env[e]]) for e in envs]
         ks = [k for k in (mean_policy_steps(r) for r in mine) if k is not None]
@@ -436,7 +509,7 @@ def aggregate_rows(runs, groups, reps, seed):
             "algo": mine[0].algo,
             "runs": len(mine),
             "tasks": len(envs),
-            "dmc_tasks": len(normalised),
+            "dmc_tasks": len(normalised),  # pooled in the IQM
             "seeds_per_task": f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}-{max(counts)}",
             "iqm": stats["iqm"][0] if stats else None,
             "iqm_ci_low": stats["iqm"][1] if stats else None,
@@ -444,12 +517,24 @@ def aggregate_rows(runs, groups, reps, seed):
             "mean": stats["mean"][0] if stats else None,
             "mean_ci_low": stats["mean"][1] if stats else None,
             "mean_ci_high": stats["mean"][2] if stats else None,
+            "iqm_eval": eval_stats["iqm"][0] if eval_stats else None,
+            "iqm_eval_ci_low": eval_stats["iqm"][1] if eval_stats else None,
+            "iqm_eval_ci_high": eval_stats["iqm"][2] if eval_stats else None,
+            "paper_iqm_of_means": paper_iqm(g.split(" ")[0], pooled_tasks),
             "return_mean": float(np.mean(task_means)),
             "return_std": float(np.mean(task_stds)),
             "mean_policy_steps": float(np.mean(ks)) if ks else None,
             "envs": envs,
+            "pooled_tasks": pooled_tasks,
         })  # fmt: skip
     return rows
+
+
+def paper_iqm(algo, tasks):
+    """The IQM of the paper's Table 2 means / 1000 over these tasks (its Figure 4 pools 10 seeds a task, which the
+    paper does not publish: a proxy for its ranking), or None where the paper lacks a task."""
+    means = [PAPER_TABLE2.get(t, {}).get(algo) for t in tasks]
+    return iqm([m[0] / DMC_MAX_RETURN for m in means]) if tasks and None not in means else None
 
 
 def _fmt(x, spec=".3f"):
@@ -458,25 +543,32 @@ def _fmt(x, spec=".3f"):
 
 def aggregate_markdown(rows, reps):
     lines = [
-        f"Normalised score (DMC: final score / 1000) over all tasks and seeds; [95% stratified bootstrap CI, "
-        f"{reps} replicates]. Return: mean over tasks of the per-task mean final score ± mean over tasks of the "
+        "Normalised score (DMC: final score / 1000) over the tasks below and their seeds; [95% stratified bootstrap "
+        f"CI, {reps} replicates]. Return: mean over tasks of the per-task mean final score ± mean over tasks of the "
         "per-task std over seeds (Tables 1 and 3). K: mean policy steps per iteration.",
         "",
-        "| Group | Runs | Tasks | Seeds/task | IQM [95% CI] | Mean [95% CI] | Return | Mean K |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Group | Runs | Tasks | Seeds/task | IQM [95% CI] | Mean [95% CI] | IQM, mean action [95% CI] "
+        "| paper: IQM of its means | Return | Mean K |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         iqm_text = f"{_fmt(r['iqm'])} [{_fmt(r['iqm_ci_low'])}, {_fmt(r['iqm_ci_high'])}]"
         mean_text = f"{_fmt(r['mean'])} [{_fmt(r['mean_ci_low'])}, {_fmt(r['mean_ci_high'])}]"
+        eval_text = "—" if r["iqm_eval"] is None else (
+            f"{_fmt(r['iqm_eval'])} [{_fmt(r['iqm_eval_ci_low'])}, {_fmt(r['iqm_eval_ci_high'])}]")  # fmt: skip
         ret = f"{r['return_mean']:.0f} ± {r['return_std']:.0f}"
         lines.append(
             f"| {r['group']} | {r['runs']} | {r['tasks']} | {r['seeds_per_task']} | {iqm_text} | {mean_text} "
-            f"| {ret} | {_fmt(r['mean_policy_steps'], '.1f')} |"
+            f"| {eval_text} | {_fmt(r['paper_iqm_of_means'])} | {ret} | {_fmt(r['mean_policy_steps'], '.1f')} |"
         )
-    task_sets = {tuple(r["envs"]) for r in rows}
-    if len(task_sets) > 1:
-        lines += ["", "Note: the groups were run on different task sets, so their aggregates are not comparable:"]
-        lines += [f"- {r['group']}: {' '.join(r['envs'])}" for r in rows]
+    pooled = rows[0]["pooled_tasks"] if rows else []
+    lines += ["", f"IQM and mean pool the {len(pooled)} DMC task(s) that every group has run: "
+              f"{' '.join(pooled) or '—'}. The paper's column is the IQM of its Table 2 means over the same tasks "
+              "(its Figure 4 pools the 10"
+              " seeds of each task, which it does not publish)."]  # fmt: skip
+    outside = [(r["group"], [e for e in r["envs"] if is_dmc(e) and e not in pooled]) for r in rows]
+    if any(envs for _, envs in outside):
+        lines += ["Not pooled (not run by every group): " + "; ".join(f"{g}: {' '.join(e)}" for g, e in outside if e)]
     no_norm = sorted({e for r in rows for e in r["envs"] if not is_dmc(e)})
     if no_norm:
         lines += ["", f"Not in the IQM (no normaliser for non-DMC tasks): {' '.join(no_norm)}"]
@@ -484,7 +576,8 @@ def aggregate_markdown(rows, reps):
 
 
 AGGREGATE_COLUMNS = ["group", "algo", "runs", "tasks", "dmc_tasks", "seeds_per_task", "iqm", "iqm_ci_low",
-                     "iqm_ci_high", "mean", "mean_ci_low", "mean_ci_high", "return_mean", "return_std",
+                     "iqm_ci_high", "mean", "mean_ci_low", "mean_ci_high", "iqm_eval", "iqm_eval_ci_low",
+                     "iqm_eval_ci_high", "paper_iqm_of_means", "return_mean", "return_std",
                      "mean_policy_steps"]  # fmt: skip
 
 
@@ -527,8 +620,9 @@ def _grid(n):
     return (n + ncols - 1) // ncols, ncols
 
 
-def plot_per_task(path, runs, groups, envs, column, ylabel, x_column, title, colors=None):
-    """A grid of subplots, one per task: per group, the mean of `column` over seeds with a 95% band.
+def plot_per_task(path, runs, groups, envs, column, ylabel, x_column, title, colors=None, paper=None):
+    """A grid of subplots, one per task: per group, the mean of `column` over seeds with a 95% band; with paper
+    ({task: {algo: (mean, std)}}), the paper's final score of the group's algorithm as a marker (± std) at the end.
     Returns the groups drawn."""
     plt = _plt()
     colors = colors or group_colors(groups)
@@ -548,6 +642,9 @@ def plot_per_task(path, runs, groups, envs, column, ylabel, x_column, title, col
             mean, lo, hi = mean_band(ys)
             ax.plot(x, mean, color=colors[g], label=f"{g} (n={len(mine)})" if env == envs[0] else None, lw=1.5)
             ax.fill_between(x, lo, hi, color=colors[g], alpha=0.2, lw=0)
+            p = (paper or {}).get(env, {}).get(g.split(" ")[0])
+            if p is not None:
+                ax.errorbar([x[-1] * 1.02], [p[0]], yerr=[p[1]], color=colors[g], marker="D", ms=4, capsize=2, lw=1)
             if g not in drawn:
                 drawn.append(g)
         ax.set_title(env, fontsize=10)
@@ -558,7 +655,11 @@ def plot_per_task(path, runs, groups, envs, column, ylabel, x_column, title, col
     for ax in list(axes.flat)[len(envs) :]:
         ax.axis("off")
     handles = [plt.Line2D([], [], color=colors[g], lw=2) for g in drawn]
-    fig.legend(handles, drawn, loc="lower center", ncol=min(4, max(1, len(drawn))), fontsize=8, frameon=False)
+    labels = list(drawn)
+    if paper and any(g.split(" ")[0] in paper.get(env, {}) for env in envs for g in drawn):
+        handles.append(plt.Line2D([], [], color="gray", marker="D", ls="none", ms=4))
+        labels.append("paper, Table 2 (mean ± std)")
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, max(1, len(drawn))), fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0, 0.04 + 0.025 * ((len(drawn) + 3) // 4), 1, 0.97))
     fig.savefig(path, dpi=110, bbox_inches="tight")  # "tight": long group names widen a one-task legend
@@ -594,6 +695,8 @@ def plot_aggregate(path, rows):
         ax.grid(axis="x", alpha=0.3)
     axes[0, 0].set_yticks(range(len(rows)), [r["group"] for r in rows])
     axes[0, 0].invert_yaxis()
+    pooled = rows[0]["pooled_tasks"]
+    fig.suptitle(f"{len(pooled)} task(s): " + (" ".join(pooled) if len(pooled) <= 4 else "every group's"), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -724,9 +827,13 @@ def main(argv=None):
     if not args.no_plots:
         title = "Learning curves (mean over seeds, 95% CI)"
         plot_per_task(os.path.join(out, "learning_curves.png"), runs, groups, envs, "return_mean",
-                      "return (mean of N episodes)", "global_step", title)  # fmt: skip
-        plot_aggregate(os.path.join(out, "aggregate.png"), rows)
-        written += ["learning_curves.png", "aggregate.png"]
+                      "return (mean of N episodes)", "global_step", title, paper=PAPER_TABLE2)  # fmt: skip
+        written.append("learning_curves.png")
+        if any(r["iqm"] is not None for r in rows):  # only over tasks every group has run
+            plot_aggregate(os.path.join(out, "aggregate.png"), rows)
+            written.append("aggregate.png")
+        else:
+            print("note: no DMC task that every group has run: no aggregate.png", file=sys.stderr)
         adaptive, fixed = split_by_k(runs, groups)
         if adaptive:
             plot_per_task(os.path.join(out, "policy_steps.png"), runs, [g for g, _ in adaptive], envs,

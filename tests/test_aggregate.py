@@ -89,8 +89,35 @@ def test_paper_comparison(table2):
     [100, 40, 20, 12, 12, 13, 11, 12, 12, 12] (24.4) in every run."""
     _, out, _ = table2
     md = (out / "paper.md").read_text()
-    assert "| cartpole-balance | ppo_trajkl | 462 ± 345 | 4 | 748 ± 58 | -4.9 | 24.4 ± 0.0 | 0 min |" in md
-    assert "| cheetah-run | spo | 30 ± 22 | 3 | 685 ± 26 | -25.2 | 11.0 ± 0.0 | 0 min |" in md
+    assert "| cartpole-balance | ppo_trajkl | 462 ± 345 | — | 4 | 748 ± 58 | -4.9 | 24.4 ± 0.0 | 0 min |" in md
+    assert "| cheetah-run | spo | 30 ± 22 | — | 3 | 685 ± 26 | -25.2 | 11.0 ± 0.0 | 0 min |" in md
+
+
+def test_paper_table_both_scores_and_pooling_over_common_tasks(tmp_path):
+    """Table 2's layout (tasks x algorithms, `ours (paper)`, * beyond 2 paper stds), the mean-action evaluation
+    from eval.json beside the training score, the rank correlation per task, and an IQM pooled only over the tasks
+    every algorithm has run (ppo_trajkl's walker-walk stays out of it)."""
+    import json
+
+    cells = {"ppo_trajkl": (500.0, 600.0), "alphappo": (560.0, 570.0), "espo": (100.0, 330.0)}  # train, mean action
+    for algo, (train, mean_action) in cells.items():
+        folder = make_run(tmp_path / "runs", algo, "cheetah-run", 1, train)
+        (folder / "eval.json").write_text(json.dumps({"episodes": 16, "return_mean": mean_action}))
+    make_run(tmp_path / "runs", "ppo_trajkl", "walker-walk", 1, 900.0)  # no eval.json: no mean-action cell
+    aggregate_in_process(tmp_path / "runs", "--reps", 200, "--no-plots")
+    md = (tmp_path / "runs" / "analysis" / "paper.md").read_text()
+    # paper: ppo_trajkl 596 ± 35 > alphappo 567 ± 13 > espo 339 ± 61; ours: 560 > 500 > 100 (rho 0.5), 600 > 570 > 330
+    assert "| cheetah-run | 500* (596 ± 35) | 560 (567 ± 13) | 100* (339 ± 61) | +0.50 |" in md
+    assert "| cheetah-run | 600 (596 ± 35) | 570 (567 ± 13) | 330 (339 ± 61) | +1.00 |" in md
+    assert "| walker-walk | 900 (902 ± 61) | — | — | — |" in md and "| walker-walk | — | — | — | — |" in md
+    assert "Training score: 2 of 4 cells within 2 std" in md and "Mean-action evaluation: 3 of 3 cells within" in md
+    rows = {r["group"]: r for r in read_csv(tmp_path / "runs" / "analysis" / "aggregate.csv")}
+    assert float(rows["ppo_trajkl"]["iqm"]) == pytest.approx(0.5) and rows["ppo_trajkl"]["dmc_tasks"] == "1"
+    assert float(rows["ppo_trajkl"]["iqm_eval"]) == pytest.approx(0.6)
+    assert float(rows["espo"]["paper_iqm_of_means"]) == pytest.approx(0.339)
+    agg = (tmp_path / "runs" / "analysis" / "aggregate.md").read_text()
+    assert "pool the 1 DMC task(s) that every group has run: cheetah-run" in agg
+    assert "Not pooled (not run by every group): ppo_trajkl: walker-walk" in agg
 
 
 def test_iqm_and_mean_equal_hand_computation(table2):

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The Table 2 grid, run in the order of queue.txt (one "ALGO ENV SEED" per line), JOBS runs at a time, each through
+# CODE/scripts/run_one.sh: one torch thread, a completed run skipped, an unfinished one resumed from its checkpoint.
+#   results/table2/run_grid.sh CODE OUTPUT_DIR [JOBS]
+# CODE is a frozen checkout (git worktree add --detach ../grid-code COMMIT), so that the runs do not see the
+# working tree change. Every run: the script's defaults plus the fast path (--bf16 --compile; trpo, whose
+# Fisher-vector products differentiate twice, --bf16 only), the final policy saved and evaluated for 16 episodes
+# of the mean action. Re-running it continues where it stopped.
+set -euo pipefail
+if [[ "${1:-}" == --one ]]; then  # one run: --one CODE OUTPUT_DIR ALGO ENV SEED
+    code="$2" out="$3" algo="$4" env="$5" seed="$6"
+    fast=(--bf16 --compile); [[ "$algo" == trpo ]] && fast=(--bf16)
+    bash "$code/scripts/run_one.sh" "$algo" "$env" "$seed" "$out" "${fast[@]}" --save-model --eval-episodes 16 || true
+    exit 0
+fi
+[[ $# -ge 2 ]] || { sed -n 2,8p "$0" >&2; exit 2; }
+code="$(cd "$1" && pwd)" jobs="${3:-2}"
+mkdir -p "$2"; out="$(cd "$2" && pwd)"
+grep -v '^#' "$(dirname "$0")/queue.txt" | grep . | xargs -P "$jobs" -L 1 bash "$0" --one "$code" "$out"
