@@ -9,7 +9,6 @@ formula diverges per sample). But the minimised batch loss changes: it equals th
 advantage shifted by -beta / (alpha (1 - beta)) (-0.33 at the defaults), which pulls r > 1 back.
 """
 
-import os
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -22,11 +21,9 @@ import common
 
 
 @dataclass
-class Args:
+class Args(common.RunFlags):
     env_id: str = "cheetah-run"
     """DMC task as domain-task (or dm_control/domain-task-v0), or a Gymnasium id such as Hopper-v5"""
-    seed: int = 1
-    """seed of torch, numpy and the envs (env i gets seed + i)"""
     num_envs: int = 16
     """N: trajectories per batch, each one complete episode of its own env"""
     num_iterations: int = 400
@@ -70,49 +67,6 @@ class Args:
     """epsilon of both Adam optimisers (the authors' code: torch's default; CleanRL: 1e-5)"""
     bootstrap_truncated: bool = False
     """bootstrap V(s_T) at a truncation (off: finite horizon, value 0 after the last step, as the paper)"""
-    output_dir: str = "runs"
-    """folder of run folders"""
-    exp_name: str = os.path.basename(__file__)[: -len(".py")]
-    """experiment name, part of the default run name (as CleanRL: tells variants of a script apart)"""
-    run_name: str | None = None
-    """run folder name, one folder inside --output-dir (None: {env}__{exp_name}__{seed}__{unix time}_{random hex})"""
-    resume: bool = False
-    """continue the run in OUTPUT_DIR/RUN_NAME from its checkpoint.pt as if it had never stopped (needs --run-name and
-    the same flags, budget included; the same --threads for bit-identical numbers)"""
-    overwrite: bool = False
-    """replace the run in OUTPUT_DIR/RUN_NAME, removing its outputs first (a folder that holds a run is refused
-    without this or --resume)"""
-    checkpoint_every: int = 10
-    """write checkpoint.pt (all that --resume needs) every this many iterations, and at a SIGTERM or Ctrl-C (0: only
-    then); a completed run deletes it"""
-    capture_video: bool = False
-    """record env 0's training episodes of iterations 1, 2, 9, 28, 65, ... (cubes, as CleanRL) to videos/ of the
-    run folder (needs imageio-ffmpeg; CPU rendering measured ~50 ms a frame: ~1 min per 1000-step episode)"""
-    save_model: bool = False
-    """save policy, value and observation statistics to model.pt at the end"""
-    eval_episodes: int = 0
-    """after training, evaluate the saved model for this many episodes (deterministic mean action)"""
-    torch_deterministic: bool = True
-    """torch.use_deterministic_algorithms"""
-    threads: int = 1
-    """CPU threads of torch and of numpy's BLAS (results are bit-identical only at the same count)"""
-    bf16: bool = False
-    """autocast the networks' matmuls to bfloat16 (CPUs with avx512_bf16 or amx_bf16 only); the outputs are cast back
-    to float32, so log-probs, ratios, KL estimates and losses stay float32 (README: the fast path)"""
-    compile: bool = False
-    """torch.compile the policy and value networks (forward and backward), before the first iteration: the compile
-    time is config.json's fast_path.compile_s, not in the timing columns"""
-    overlap_value: bool = False
-    """fit the value network of iteration i in a thread while batch i+1 is collected (needs --threads >= 2); the
-    next GAE waits for it. The same numbers as without it, timing apart"""
-    quiet: bool = False
-    """print no progress (a bar in a terminal, otherwise a line per iteration at most every 5 s)"""
-    track: bool = False
-    """also log to Weights & Biases (pip install -e ".[wandb]")"""
-    wandb_project: str = "ppo-trajkl"
-    """Weights & Biases project, with --track"""
-    wandb_entity: str | None = None
-    """Weights & Biases team or user, with --track (None: your default entity)"""
 
     update_epochs: int = 13
     """K: full-batch policy steps per batch (each with one value step)"""

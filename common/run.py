@@ -34,6 +34,7 @@ from common.envs import (
     random_state_from_plain,
     set_env_rng_states,
 )
+from common.flags import RESUME_FREE
 
 PACKAGES = ("torch", "gymnasium", "dm-control", "mujoco", "numpy", "tyro")
 
@@ -111,8 +112,6 @@ RUN_FILES = ("config.json", "metrics.csv", "result.json", "checkpoint.pt")
 # What --overwrite removes: everything a script writes into its run folder, nothing else.
 OUTPUTS = (*RUN_FILES, "eval.json", "model.pt", "checkpoint.json", "events.out.tfevents.*", "*.tmp", "videos", "wandb")
 # Flags a resumed run may change: they do not change a number of the run (the budget does, so it may not).
-RESUME_FREE = {"quiet", "resume", "overwrite", "checkpoint_every", "output_dir", "exp_name", "capture_video",
-               "save_model", "eval_episodes", "track", "wandb_project", "wandb_entity", "overlap_value"}  # fmt: skip
 # The state entries a value fit changes (the skeleton's names): with --overlap-value they are captured when it is done.
 FIT_STATE = ("agent", "value_optimizer")
 
@@ -359,6 +358,8 @@ class RunLogger:
         from tqdm import tqdm
 
         self.algo = os.path.splitext(os.path.basename(script_file))[0]
+        if args.exp_name is None:  # CleanRL's default: the script's name (config.json records it)
+            args.exp_name = self.algo
         self.env_name = parse_env_id(args.env_id)[1].replace("/", "_")
         self.args, self.state, self.envs = args, state or {}, envs
         self.rows, self.iteration, self.env_steps, self.elapsed_before = [], 0, 0, 0.0

@@ -42,6 +42,7 @@ in the IQM.
 import argparse
 import csv
 import importlib
+import importlib.util
 import math
 import os
 import re
@@ -73,9 +74,20 @@ def read_paper_table(path=PAPER_CSV):
 
 PAPER_TABLE2 = read_paper_table()
 DMC_MAX_RETURN = 1000.0  # DMC rewards are in [0, 1] per step over 1000 steps
-# Arguments that do not change what a run computes (ignored when telling why two runs are duplicates)
-RUN_LOCAL_ARGS = {"env_id", "seed", "output_dir", "run_name", "quiet", "track", "wandb_project", "wandb_entity",
-                  "save_model", "eval_episodes"}  # fmt: skip
+
+
+def _not_identity_flags():
+    """The run flags that are not part of an experiment's identity, as common/flags.py declares them (read from
+    its file: that module needs no torch, the package does)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location("flags", os.path.join(root, "common", "flags.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.NOT_IDENTITY
+
+
+# Arguments ignored when telling why two runs of one key are duplicates: env_id is the key (spelt either way)
+RUN_LOCAL_ARGS = _not_identity_flags() | {"env_id"}
 
 
 # ---------------------------------------------------------------------------------------------------------

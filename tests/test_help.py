@@ -90,6 +90,50 @@ def test_script_help(script, capsys, monkeypatch):
     assert not found, "\n".join(found)
 
 
+def test_run_flags_are_defined_once_and_each_script_lists_them(capsys, monkeypatch):
+    """The run flags live in common.RunFlags only: no script's Args declares one again, and every script's --help
+    lists each of them with RunFlags' help text (tyro reads the inherited fields and their docstrings)."""
+    import dataclasses
+
+    import common
+
+    monkeypatch.setenv("COLUMNS", "200")
+    run_flags = [f.name for f in dataclasses.fields(common.RunFlags)]
+    assert len(run_flags) == 19 and {"seed", "output_dir", "threads", "resume", "bf16", "track"} <= set(run_flags)
+    helps = {}
+    for script in SCRIPTS:
+        module = importlib.import_module(script)
+        assert issubclass(module.Args, common.RunFlags)
+        own = set(vars(module.Args).get("__annotations__", {}))
+        assert not own & set(run_flags), f"{script} declares run flags again: {sorted(own & set(run_flags))}"
+        with pytest.raises(SystemExit):
+            tyro.cli(module.Args, args=["--help"], prog=f"{script}.py")
+        helps[script] = {s.split()[0].rstrip(","): h for s, h in flag_entries(capsys.readouterr().out)}
+    for name in run_flags:
+        flag = "--" + name.replace("_", "-")
+        texts = {helps[script].get(flag) for script in SCRIPTS}
+        assert len(texts) == 1 and None not in texts, f"{flag}: {texts}"  # the same text in all nine
+    assert helps["spo"]["--threads"].startswith("CPU threads of torch")
+
+
+def test_flag_properties_are_read_from_the_fields():
+    """Which flags may change on --resume (common.run) and which are outside an experiment's identity (aggregate.py)
+    come from the fields' metadata in common/flags.py, not from lists of names."""
+    import dataclasses
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import aggregate
+
+    import common.flags
+    import common.run
+
+    fields = {f.name: f.metadata for f in dataclasses.fields(common.flags.RunFlags)}
+    assert common.run.RESUME_FREE == {n for n, m in fields.items() if m["resume_free"]}
+    assert aggregate.RUN_LOCAL_ARGS == {n for n, m in fields.items() if not m["identity"]} | {"env_id"}
+    assert "run_name" in common.run.RESUME_FREE and "threads" not in common.run.RESUME_FREE  # a renamed folder resumes
+    assert "bf16" not in aggregate.RUN_LOCAL_ARGS and "output_dir" in aggregate.RUN_LOCAL_ARGS
+
+
 @pytest.mark.parametrize("tool", [t for t in TOOLS if t not in LIBRARIES])
 def test_tool_help(tool):
     runner = ["bash"] if tool.endswith(".sh") else [sys.executable]

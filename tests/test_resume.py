@@ -177,6 +177,15 @@ def test_resume_refuses_another_config_and_names_the_flags(runs_dir):
     assert len(read_json(folder / "config.json")["resumes"]) == 1
 
 
+def test_a_renamed_run_folder_resumes(runs_dir, uninterrupted):
+    """The run's folder name changes no number: a run folder moved to another name continues under it."""
+    script = "ppo_baseline.py"
+    stop_at(popen(script, *args(script, runs_dir, "cut")), runs_dir / "cut", EVERY, signal.SIGTERM)
+    os.rename(runs_dir / "cut", runs_dir / "moved")
+    run_script(script, *args(script, runs_dir, "moved"), "--resume")
+    same_run(uninterrupted(script), runs_dir / "moved")
+
+
 def test_resume_needs_a_checkpoint_and_a_run_name(runs_dir):
     proc = run_script("ppo_baseline.py", "--output-dir", runs_dir, "--resume", check=False)
     assert proc.returncode != 0 and "--run-name" in proc.stderr and not runs_dir.exists()

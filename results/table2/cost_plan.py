@@ -9,7 +9,6 @@ of 100 where there is none (an upper bound). Writes results/table2/cost_plan.md 
 import argparse
 import csv
 import glob
-import json
 import os
 import statistics
 import subprocess
@@ -74,8 +73,11 @@ def main():
         total = sum(hours[task, x]["hours"] for x in a.algos)
         lines.append(f"| {task} | {rollout:.1f} | " + " | ".join(cells) + f" | {total:.1f} |")
     total = sum(r["hours"] for r in rows)
-    lines += ["", f"Total: {total:.1f} core-hours for one seed ({total / 2:.1f} h on 2 cores). "
-              "* ppo_trajkl at the cap of 100 policy steps per batch: no committed run of that task, an upper bound."]
+    lines += [
+        "",
+        f"Total: {total:.1f} core-hours for one seed ({total / 2:.1f} h on 2 cores). "
+        "* ppo_trajkl at the cap of 100 policy steps per batch: no committed run of that task, an upper bound.",
+    ]
     with open(f"{HERE}/cost_plan.md.tmp", "w") as f:
         f.write("\n".join(lines) + "\n")
     os.replace(f"{HERE}/cost_plan.md.tmp", f"{HERE}/cost_plan.md")
