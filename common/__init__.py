@@ -1,5 +1,6 @@
 """What every script shares and no reader needs to see to understand an algorithm (README: the scripts)."""
 
+from common import files
 from common.envs import PAPER_TASKS, RunningMeanStd, dmc_tasks, episode_limit, make_env, make_vec_env, parse_env_id
 from common.fast import cpu_supports_bf16, speed_up
 from common.flags import RunFlags
@@ -35,7 +36,7 @@ __all__ = [
     "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_kl", "gaussian_logprob",
     "normalize_advantages", "numpy_actor",
     "cpu_supports_bf16", "speed_up",
-    "RunFlags",
+    "RunFlags", "files",
     "RunLogger", "ValueFit", "check_common_args", "clip_stats", "check_finite", "grad_step", "load_agent", "require",
     "save_and_evaluate", "seed_everything", "video_due", "warmup_lr",
     "StopReport", "kl_early_stopping", "scaling_delta", "traj_kl",

@@ -34,6 +34,7 @@ from common.envs import (
     random_state_from_plain,
     set_env_rng_states,
 )
+from common.files import atomic_write, lock_run_folder, remove_stale_temporaries
 from common.flags import RESUME_FREE
 
 PACKAGES = ("torch", "gymnasium", "dm-control", "mujoco", "numpy", "tyro")
@@ -219,13 +220,9 @@ def check_finite(name, value):
 
 
 def _write_json(path, obj):
-    """Atomic: write a temporary file, then rename it over `path`."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
+    """Atomic (common.files.atomic_write): a reader sees the old file or the new one."""
+    with atomic_write(path) as f:
         json.dump(obj, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 _SIGNAL = {"depth": 0, "signum": None}  # _signals_deferred()'s nesting depth; the signal received, until acted on
@@ -378,6 +375,8 @@ class RunLogger:
         else:
             self.run_name, self.dir = args.run_name, os.path.join(args.output_dir, args.run_name)
             os.makedirs(self.dir, exist_ok=True)
+        self.lock = lock_run_folder(self.dir)  # before anything is written or cleared; held until close()
+        remove_stale_temporaries(self.dir)  # a killed writer's: no other writer is in the folder now
         self.checkpoint_path = os.path.join(self.dir, "checkpoint.pt")
         if args.overwrite:
             self.clear()
@@ -403,9 +402,8 @@ class RunLogger:
             os.remove(os.path.join(self.dir, "result.json"))  # a stale result must not outlive a rerun
         self._csv = None
         if checkpoint is not None:  # metrics.csv as it was at the checkpoint: rows logged after it are done again
-            with open(os.path.join(self.dir, "metrics.csv.tmp"), "w", newline="") as f:
+            with atomic_write(os.path.join(self.dir, "metrics.csv"), newline="") as f:
                 self._write_rows(f, self.rows)
-            os.replace(os.path.join(self.dir, "metrics.csv.tmp"), os.path.join(self.dir, "metrics.csv"))
         self._csv_file = open(os.path.join(self.dir, "metrics.csv"), "a" if checkpoint is not None else "w", newline="")
         if self.rows:
             self._csv = csv.DictWriter(self._csv_file, fieldnames=list(self.rows[0]))
@@ -471,11 +469,8 @@ class RunLogger:
         previous checkpoint), then checkpoint.json (what sweep_status shows)."""
         if self.snapshot is None or self.snapshot["iteration"] == self.written:
             return
-        with open(f"{self.checkpoint_path}.tmp", "wb") as f:
+        with atomic_write(self.checkpoint_path, "wb") as f:
             torch.save(self.snapshot, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(f"{self.checkpoint_path}.tmp", self.checkpoint_path)
         self.written = self.snapshot["iteration"]
         info = {"iteration": self.written, "global_step": self.snapshot["env_steps"], "time": time.time()}
         self.write_json("checkpoint.json", {**info, "num_iterations": self.args.num_iterations})
@@ -609,8 +604,8 @@ class RunLogger:
     def save_checkpoint(self, state):
         """torch.save to model.pt atomically; returns the path."""
         path = os.path.join(self.dir, "model.pt")
-        torch.save(state, f"{path}.tmp")
-        os.replace(f"{path}.tmp", path)
+        with atomic_write(path, "wb") as f:
+            torch.save(state, f)
         return path
 
     def write_json(self, name, obj):
@@ -648,6 +643,7 @@ class RunLogger:
         self._csv_file.close()
         if self.wandb is not None:
             self.wandb.finish()
+        self.lock.close()  # the folder's lock (run_one.sh's, when it handed it down, stays its own)
 
     def __enter__(self):
         return self

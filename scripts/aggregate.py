@@ -76,18 +76,25 @@ PAPER_TABLE2 = read_paper_table()
 DMC_MAX_RETURN = 1000.0  # DMC rewards are in [0, 1] per step over 1000 steps
 
 
-def _not_identity_flags():
-    """The run flags that are not part of an experiment's identity, as common/flags.py declares them (read from
-    its file: that module needs no torch, the package does)."""
+def _common_module(name):
+    """common/NAME.py loaded from its file: flags.py and files.py need no torch, the common package does."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    spec = importlib.util.spec_from_file_location("flags", os.path.join(root, "common", "flags.py"))
+    spec = importlib.util.spec_from_file_location(f"common_{name}", os.path.join(root, "common", f"{name}.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.NOT_IDENTITY
+    return module
 
 
-# Arguments ignored when telling why two runs of one key are duplicates: env_id is the key (spelt either way)
-RUN_LOCAL_ARGS = _not_identity_flags() | {"env_id"}
+# Arguments ignored when telling why two runs of one key are duplicates: the run flags outside an experiment's
+# identity (declared in common/flags.py), and env_id, the key (spelt either way)
+RUN_LOCAL_ARGS = _common_module("flags").NOT_IDENTITY | {"env_id"}
+atomic_write = _common_module("files").atomic_write  # every output: whole or not at all
+
+
+def save_figure(fig, path, **kwargs):
+    """fig.savefig(path) written atomically (a PNG)."""
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, format="png", **kwargs)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -388,7 +395,7 @@ def table_markdown(table, envs, groups, decimals=0):
 
 
 def write_table_csv(path, table, envs, groups):
-    with open(path, "w", newline="") as f:
+    with atomic_write(path, newline="") as f:
         w = csv.writer(f)
         w.writerow(["env"] + [f"{g} {stat}" for g in groups for stat in ("mean", "std", "n")])
         for env in envs:
@@ -594,7 +601,7 @@ AGGREGATE_COLUMNS = ["group", "algo", "runs", "tasks", "dmc_tasks", "seeds_per_t
 
 
 def write_csv(path, rows, columns):
-    with open(path, "w", newline="") as f:
+    with atomic_write(path, newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for row in rows:
@@ -674,7 +681,7 @@ def plot_per_task(path, runs, groups, envs, column, ylabel, x_column, title, col
     fig.legend(handles, labels, loc="lower center", ncol=min(4, max(1, len(drawn))), fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0, 0.04 + 0.025 * ((len(drawn) + 3) // 4), 1, 0.97))
-    fig.savefig(path, dpi=110, bbox_inches="tight")  # "tight": long group names widen a one-task legend
+    save_figure(fig, path, dpi=110, bbox_inches="tight")  # "tight": long group names widen a one-task legend
     plt.close(fig)
     return drawn
 
@@ -710,7 +717,7 @@ def plot_aggregate(path, rows):
     pooled = rows[0]["pooled_tasks"]
     fig.suptitle(f"{len(pooled)} task(s): " + (" ".join(pooled) if len(pooled) <= 4 else "every group's"), fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -744,7 +751,7 @@ def plot_against(path, rows, runs, key, group_by):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return len(series)
 
@@ -813,7 +820,7 @@ def main(argv=None):
     table_md = table_markdown(table, envs, groups, args.decimals)
     if excluded:
         table_md += left_out_note(excluded)
-    with open(os.path.join(out, "table.md"), "w") as f:
+    with atomic_write(os.path.join(out, "table.md")) as f:
         f.write(table_md)
     write_table_csv(os.path.join(out, "table.csv"), table, envs, groups)
 
@@ -823,7 +830,7 @@ def main(argv=None):
 
     paper_md = paper_markdown(table, envs, groups, runs)
     if paper_md:
-        with open(os.path.join(out, "paper.md"), "w") as f:
+        with atomic_write(os.path.join(out, "paper.md")) as f:
             f.write(paper_md)
 
     run_rows = [{"path": os.path.relpath(r.path, args.runs_dir), "group": r.group, "algo": r.algo, "env": r.env,
@@ -831,7 +838,7 @@ def main(argv=None):
                  "mean_policy_steps": mean_policy_steps(r) if r.ok else None}
                 for r in sorted(runs + excluded, key=lambda r: r.path)]  # fmt: skip
     write_csv(os.path.join(out, "runs.csv"), run_rows, list(run_rows[0]))
-    with open(os.path.join(out, "excluded.md"), "w") as f:
+    with atomic_write(os.path.join(out, "excluded.md")) as f:
         f.write(excluded_markdown(excluded, args.runs_dir))
 
     written = ["table.md", "table.csv", "aggregate.md", "aggregate.csv", "runs.csv", "excluded.md"]
@@ -863,7 +870,7 @@ def main(argv=None):
                 print(f"warning: no numeric {args.plot_against} in the runs' config.json: no {name}", file=sys.stderr)
     if excluded:
         agg_md += left_out_note(excluded)
-    with open(os.path.join(out, "aggregate.md"), "w") as f:
+    with atomic_write(os.path.join(out, "aggregate.md")) as f:
         f.write(agg_md)
 
     print(table_md)

@@ -41,15 +41,26 @@ def main():
     parser.add_argument(
         "--max-steps", type=int, default=None, help="cut every episode after this many steps (default: none)"
     )
+    parser.add_argument("--overwrite", action="store_true", help="replace the run's eval.json if it has one")
     opts = parser.parse_args()
     common.require(opts.episodes >= 1, f"--episodes must be >= 1, got {opts.episodes}")
     common.require(opts.max_steps is None or opts.max_steps >= 1, f"--max-steps must be >= 1, got {opts.max_steps}")
+    path = os.path.join(opts.run_dir, "eval.json")
+    common.require(
+        opts.overwrite or not os.path.exists(path),
+        f"{path} exists (result.json's eval_return_mean is its mean): --overwrite replaces it",
+    )
     try:
         policy_path = policy_file(opts.run_dir)
+    except FileNotFoundError as e:
+        raise SystemExit(f"error: {e}") from None
+    try:
         saved = torch.load(policy_path, weights_only=True)  # once: a running run may replace its checkpoint.pt
         agent, obs_rms, config = common.load_agent(opts.run_dir, saved)
     except FileNotFoundError as e:
         raise SystemExit(f"error: {e}") from None
+    except Exception as e:  # truncated, bit-flipped or foreign: one line, as the scripts' --resume says it
+        raise SystemExit(f"error: {policy_path} is not a readable policy file ({type(e).__name__})") from None
     source = {"iteration": saved["iteration"]} if "state" in saved else {}  # checkpoint.pt: which iteration
     seed = config["args"]["seed"] + EVAL_SEED_OFFSET if opts.seed is None else opts.seed
     video_dir = os.path.join(opts.run_dir, "videos") if opts.video else None
@@ -59,10 +70,8 @@ def main():
     actions = "sampled" if opts.sample else "mean"
     extra = dict(max_steps=opts.max_steps, videos=videos, actions=actions, **source)
     summary = eval_summary(returns, seed, policy_path, **extra)
-    path = os.path.join(opts.run_dir, "eval.json")
-    with open(f"{path}.tmp", "w") as f:
+    with common.files.atomic_write(path) as f:
         json.dump(summary, f, indent=2)
-    os.replace(f"{path}.tmp", path)
     seeds = f"seeds {seed}..{seed + len(returns) - 1}"
     at = f" of iteration {source['iteration']} (checkpoint.pt)" if source else ""
     print(f"{config['algo']}{at} on {config['args']['env_id']}, {actions} actions: return {summary['return_mean']:.2f} "

@@ -54,9 +54,10 @@ mkdir -p "$run_dir"
 # The lock is inherited by python, so it stays held as long as the run's process lives.
 exec 9>>"$run_dir/.lock"
 if ! flock -w 10 9; then
-    echo "busy $name (another attempt holds $run_dir/.lock)"
+    echo "busy $name (process $(cat "$run_dir/.lock" 2>/dev/null || echo '?') holds $run_dir/.lock)"
     exit 75
 fi
+echo "$$" >"$run_dir/.lock"  # the holder's pid, which a refused writer names (the run writes its own over it)
 # What the folder holds decides the attempt: the script refuses a folder with a run in it unless told to
 # continue it (--resume, from its checkpoint) or to clear it (--overwrite).
 next="$("$PY" "$HERE/sweep_state.py" next "$run_dir")"
@@ -95,7 +96,8 @@ reset_sigint=(-c 'import os, signal, sys; signal.signal(signal.SIGINT, signal.SI
 status=130
 if [[ $stop -eq 0 ]]; then
     set -m
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$PY" "${reset_sigint[@]}" "${cmd[@]}" >>"$log" 2>&1 </dev/null &
+    # RUN_LOCK_FD: the run takes this lock (common/lock.py), the one this attempt holds, rather than a second one
+    RUN_LOCK_FD=9 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$PY" "${reset_sigint[@]}" "${cmd[@]}" >>"$log" 2>&1 </dev/null &
     pid=$!
     set +m
     [[ $stop -eq 1 ]] && forward  # a signal came between the fork and `pid=$!`
@@ -112,6 +114,10 @@ trap - INT TERM HUP
 echo "$status" >"$run_dir/exit_code.tmp" && mv -f "$run_dir/exit_code.tmp" "$run_dir/exit_code"
 echo "=== run_one: exit status $status after $((SECONDS - start)) s" >>"$log"
 exec 9>&-  # release the lock, or the check below would see this attempt as still running
+if [[ $status -eq 75 ]]; then  # the run found the folder held by a process outside the sweeps (common/lock.py)
+    echo "busy $name (another process holds $run_dir/.lock; log: $log)"
+    exit 75
+fi
 if state="$("$PY" "$HERE/sweep_state.py" check "$run_dir")"; then
     echo "done $name in $((SECONDS - start)) s (${state#*$'\t'})"
     exit 0

@@ -141,7 +141,7 @@ def analyse(points):
 
 
 def write_points_csv(path, points):
-    with open(path, "w", newline="") as f:
+    with aggregate.atomic_write(path, newline="") as f:
         w = csv.writer(f)
         w.writerow(["eps", "N", "delta", "runs", "score_mean", "score_sem"])
         for eps in sorted(points):
@@ -204,7 +204,7 @@ def plot(out, results, points):
         ax.legend(fontsize=8)
     fig.suptitle("Threshold sweeps: quadratic fits (dashed), optimum (star)")
     fig.tight_layout()
-    fig.savefig(os.path.join(out, "threshold_sweep.png"), dpi=110)
+    aggregate.save_figure(fig, os.path.join(out, "threshold_sweep.png"), dpi=110)
     plt.close(fig)
 
     fitted = [eps for eps in eps_list if results[eps]["fit"]]
@@ -232,7 +232,7 @@ def plot(out, results, points):
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(os.path.join(out, "scaling_law.png"), dpi=110)
+    aggregate.save_figure(fig, os.path.join(out, "scaling_law.png"), dpi=110)
     plt.close(fig)
     return ["threshold_sweep.png", "scaling_law.png"]
 
@@ -264,9 +264,9 @@ def main(argv=None):
     if excluded:
         text += f"\n{len(excluded)} run(s) left out (not completed):\n"
         text += "".join(f"- `{os.path.relpath(r.path, args.runs_dir)}`: {r.status}\n" for r in excluded)
-    with open(os.path.join(out, "scaling_law.md"), "w") as f:
+    with aggregate.atomic_write(os.path.join(out, "scaling_law.md")) as f:
         f.write(text)
-    with open(os.path.join(out, "scaling_law.json"), "w") as f:
+    with aggregate.atomic_write(os.path.join(out, "scaling_law.json")) as f:
         json.dump({str(eps): r for eps, r in results.items()}, f, indent=2)
     write_points_csv(os.path.join(out, "points.csv"), points)
     written = ["scaling_law.md", "scaling_law.json", "points.csv"]

@@ -27,11 +27,28 @@ def trained(tmp_path_factory):
     return runs / "r"
 
 
-def evaluate(run_dir, *args):
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(run_dir), *map(str, args)],
-                          capture_output=True, text=True, timeout=600, cwd="/")  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
-    return proc.stdout
+def evaluate(run_dir, *args, check=True):
+    """scripts/evaluate.py RUN_DIR --overwrite ARGS (the runs here have an eval.json already)."""
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(run_dir), "--overwrite",
+                           *map(str, args)], capture_output=True, text=True, timeout=600, cwd="/")  # fmt: skip
+    assert not check or proc.returncode == 0, proc.stderr
+    return proc.stdout if check else proc
+
+
+def test_evaluate_py_keeps_an_eval_json_and_names_a_damaged_checkpoint(trained, tmp_path):
+    before = (trained / "eval.json").read_bytes()
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(trained)], capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 1 and "--overwrite" in proc.stderr and "Traceback" not in proc.stderr
+    assert (trained / "eval.json").read_bytes() == before
+    damaged = tmp_path / "damaged"
+    shutil.copytree(trained, damaged)
+    data = (damaged / "model.pt").read_bytes()
+    for broken in (data[: len(data) // 2], data[:100] + bytes(b ^ 0xFF for b in data[100:400]) + data[400:]):
+        (damaged / "model.pt").write_bytes(broken)  # truncated, then bit-flipped
+        proc = evaluate(damaged, "--episodes", "1", check=False)
+        assert proc.returncode == 1 and "not a readable policy file" in proc.stderr, proc.stderr
+        assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_scripts_eval_json_records_seeds_and_absolute_checkpoint(trained):

@@ -151,9 +151,10 @@ def test_a_kill_while_writing_the_checkpoint_resumes_from_the_previous_one(runs_
     proc.communicate(timeout=300)
     assert proc.returncode == -signal.SIGKILL
     assert read_json(folder / "checkpoint.json")["iteration"] == EVERY  # the first checkpoint is still the one
-    assert (folder / "checkpoint.pt.tmp").exists() and rows_logged(folder) == 2 * EVERY
+    assert len(list(folder.glob("checkpoint.pt.*.tmp"))) == 1 and rows_logged(folder) == 2 * EVERY  # the half file
     run_script(script, *args(script, runs_dir, "cut"), "--resume")
     same_run(uninterrupted(script), folder)
+    assert not list(folder.glob("*.tmp"))  # the killed writer's half file went when the next writer took the folder
 
 
 def test_resume_refuses_another_config_and_names_the_flags(runs_dir):
