@@ -76,6 +76,7 @@ class DMCEnv(gym.Env):
         absl.logging.set_verbosity(absl.logging.ERROR)  # MuJoCo's model-compiler deprecation notes, per env
 
         domain, task = name.split("-")
+        self.name = name
         self._env = suite.load(domain, task)
         self.render_mode, self._width, self._height = render_mode, width, height
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self._env.control_timestep())}

@@ -59,6 +59,21 @@ def numpy_actor(actor_mean, actor_logstd):
     return act
 
 
+def check_env_output(envs, raw, reward, alive, step):
+    """Stop the run at the env step that returned a NaN or inf (FloatingPointError: the run ends with one line, and
+    its last checkpoint stays the last good one), before the value reaches the normaliser or the batch. raw (N,
+    obs_dim), reward (N,) or None at a reset; only the live envs' outputs count."""
+    bad_obs = alive & ~np.isfinite(raw).all(axis=1)
+    bad_reward = alive & ~np.isfinite(reward) if reward is not None else np.zeros_like(alive)
+    if bad_obs.any() or bad_reward.any():
+        i = int(np.flatnonzero(bad_obs | bad_reward)[0])
+        what, value = ("reward", reward[i]) if bad_reward[i] else ("observation", raw[i][~np.isfinite(raw[i])][0])
+        env = envs.envs[i]
+        name = env.spec.id if env.spec is not None else getattr(env.unwrapped, "name", "?")  # DMCEnv: domain-task
+        at = "its reset" if reward is None else f"step {step} of its episode"
+        raise FloatingPointError(f"env {i} ({name}) returned a non-finite {what} ({value}) at {at}")
+
+
 def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
     """Run each of the N envs for exactly one complete episode with actions from the agent's policy.
 
@@ -89,6 +104,7 @@ def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
     raw, _ = envs.reset()
     if frames is not None:
         frames.append(envs.envs[0].render())
+    check_env_output(envs, raw, None, alive, 0)
     obs_rms.update(raw)
     next_obs = obs_rms.normalize(raw)
     t = 0
@@ -101,6 +117,7 @@ def collect_episodes(envs, obs_rms, agent, max_steps, frames=None):
         raw, reward, term, trunc, _ = envs.step(np.clip(action, low, high))
         if frames is not None and alive[0]:
             frames.append(envs.envs[0].render())
+        check_env_output(envs, raw, reward, alive, t + 1)  # steps from 1; an ended env's padding is not looked at
         rewards[t] = reward * alive
         lengths += alive
         obs_rms.update(raw, alive)
