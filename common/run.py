@@ -131,11 +131,12 @@ def check_run_folder(args):
         existing = os.path.dirname(existing)
     require(os.access(existing, os.W_OK | os.X_OK), f"--output-dir {out!r}: {existing!r} is not writable")
     name = args.run_name
-    if name is not None:
+    for flag, value in (("--run-name", name), ("--exp-name", args.exp_name)):  # each becomes (part of) a folder name
         require(
-            name not in ("", ".", "..") and "/" not in name and os.sep not in name and name.isprintable(),
-            f"--run-name must be one folder name (no '/', not '.' or '..', no control characters), got {name!r}",
-        )
+            value is None or (value not in ("", ".", "..") and "/" not in value and os.sep not in value
+                              and value.isprintable()),
+            f"{flag} must be one folder name (no '/', not empty, '.' or '..', no control characters), got {value!r}",
+        )  # fmt: skip
     require(not (args.resume and args.overwrite), "--resume and --overwrite exclude each other")
     if name is None:
         require(not args.resume, "--resume needs --run-name: the folder of the run to continue")

@@ -76,6 +76,9 @@ BAD_ARGS = [
     ("ppo_baseline.py", ["--run-name", "/tmp/abs"], "--run-name must be one folder name"),
     ("ppo_baseline.py", ["--run-name", ".."], "--run-name must be one folder name"),
     ("ppo_baseline.py", ["--checkpoint-every", "-1"], "--checkpoint-every"),
+    ("ppo_baseline.py", ["--exp-name", "a/b"], "--exp-name must be one folder name"),
+    ("spu.py", ["--exp-name", ""], "--exp-name must be one folder name"),
+    ("trpo.py", ["--exp-name", ".."], "--exp-name must be one folder name"),
 ]
 
 
@@ -83,7 +86,7 @@ BAD_ARGS = [
 def test_bad_arguments_fail_before_anything_starts(script, args, named, runs_dir):
     proc = run_script(script, "--output-dir", runs_dir, *args, check=False, timeout=120)
     assert proc.returncode != 0
-    assert named in proc.stderr
+    assert named in proc.stderr and "Traceback" not in proc.stderr
     assert not runs_dir.exists()  # nothing was built
 
 
