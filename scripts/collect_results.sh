@@ -5,9 +5,9 @@ set -euo pipefail
 
 usage() {
     cat <<EOF
-usage: scripts/collect_results.sh [--checkpoints] RUNS_DIR RESULTS_DIR
+usage: scripts/collect_results.sh [--checkpoints | --in-progress DIR] RUNS_DIR RESULTS_DIR
 
-Copies config.json, result.json and metrics.csv of every run folder below RUNS_DIR (a folder holding
+Copies config.json, result.json, metrics.csv and eval.json of every run folder below RUNS_DIR (a folder holding
 config.json) to RESULTS_DIR/runs/<run folder name>/: no checkpoints, event files or logs. A run still in
 progress is copied as it stands (no result.json yet: aggregate.py leaves it out and says so). Then
 regenerates the tables and figures from the copies alone (needs pip install -e ".[analysis]"):
@@ -19,6 +19,8 @@ regenerates the tables and figures from the copies alone (needs pip install -e "
                       sweep's --output-dir and re-run the sweep; its runs resume from their checkpoints
                       (TensorBoard event files stay behind: a resumed run's curves start at its checkpoint,
                       metrics.csv keeps every row). When no run is completed yet, no tables are made.
+  --in-progress DIR   as --checkpoints, but a run not completed goes to DIR/<run folder name>/ instead (RESULTS_DIR
+                      keeps completed runs only; a run's copy in DIR is removed once it has completed)
   -h, --help          this text
 
 Re-running it refreshes the copies (and removes a carried checkpoint once its run has completed, or when run
@@ -27,8 +29,12 @@ EOF
 }
 
 [[ "${1:-}" == -h || "${1:-}" == --help ]] && { usage; exit 0; }
-checkpoints=0
+checkpoints=0 wip=""
 [[ "${1:-}" == --checkpoints ]] && { checkpoints=1; shift; }
+if [[ "${1:-}" == --in-progress ]]; then
+    [[ $# -ge 2 && -n "$2" ]] || { echo "error: --in-progress needs a folder" >&2; exit 2; }
+    checkpoints=1 wip="$2"; shift 2
+fi
 [[ $# -eq 2 ]] || { usage >&2; exit 2; }
 RUNS="$1" RESULTS="$2"
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)" PY="${PYTHON:-python}"
@@ -38,16 +44,19 @@ completed() { "$PY" "$HERE/sweep_state.py" check "$1" >/dev/null; }  # the sweep
 count=0 completed=0 carried=0
 while IFS= read -r -d '' config; do
     run="$(dirname "$config")"
-    dest="$RESULTS/runs/$(basename "$run")"
-    mkdir -p "$dest"
-    wanted=(config.json result.json metrics.csv)
+    name="$(basename "$run")"
+    dest="$RESULTS/runs/$name"
+    wanted=(config.json result.json metrics.csv eval.json)
     if completed "$run"; then
         completed=$((completed + 1))
+        [[ -n "$wip" ]] && rm -rf "${wip:?}/$name"
     elif [[ $checkpoints -eq 1 && -f "$run/checkpoint.pt" ]]; then
         wanted+=(checkpoint.pt checkpoint.json run.log)
         carried=$((carried + 1))
+        if [[ -n "$wip" ]]; then rm -rf "$dest"; dest="$wip/$name"; fi
     fi
-    for f in config.json result.json metrics.csv checkpoint.pt checkpoint.json run.log; do
+    mkdir -p "$dest"
+    for f in config.json result.json metrics.csv eval.json checkpoint.pt checkpoint.json run.log; do
         if [[ " ${wanted[*]} " == *" $f "* && -f "$run/$f" ]]; then cp "$run/$f" "$dest/$f"; else rm -f "$dest/$f"; fi
     done
     count=$((count + 1))

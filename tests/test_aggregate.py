@@ -273,3 +273,26 @@ def test_collect_results_copies_the_small_files_and_regenerates_the_tables(tmp_p
     assert sorted(p.name for p in (copied / "cheetah-run__ppo_trajkl__2").iterdir()) == ["config.json", "metrics.csv"]
     table = (tmp_path / "results" / "analysis" / "table.md").read_text()
     assert "| cheetah-run | 500 ± 0 |" in table and "1 run(s) left out" in table
+
+
+def test_collect_results_in_progress_keeps_unfinished_runs_apart(tmp_path):
+    """--in-progress DIR: a completed run's small files and eval.json go to RESULTS/runs, an unfinished run with a
+    checkpoint goes whole (checkpoint included) to DIR, and leaves DIR once a later collection finds it completed."""
+    runs, results, wip = tmp_path / "sweep", tmp_path / "results", tmp_path / "in_progress"
+    done = make_run(runs, "spo", "cheetah-run", 1, 500.0)
+    (done / "eval.json").write_text('{"return_mean": 510.0}')
+    going = make_run(runs, "spo", "cheetah-run", 2, 300.0)
+    (going / "result.json").unlink()
+    (going / "checkpoint.pt").write_bytes(b"ckpt")
+    (going / "checkpoint.json").write_text('{"iteration": 7}')
+    cmd = ["bash", str(ROOT / "scripts" / "collect_results.sh"), "--in-progress", str(wip), str(runs), str(results)]
+    env = {**os.environ, "PYTHON": sys.executable}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (results / "runs" / done.name).iterdir()) == [
+        "config.json", "eval.json", "metrics.csv", "result.json"]  # fmt: skip
+    assert not (results / "runs" / going.name).exists()
+    assert (wip / going.name / "checkpoint.pt").read_bytes() == b"ckpt" and (wip / going.name / "metrics.csv").exists()
+    make_run(runs, "spo", "cheetah-run", 2, 300.0)  # it completed
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0 and not (wip / going.name).exists() and (results / "runs" / going.name).exists()
