@@ -675,7 +675,7 @@ class RunLogger:
         print(f"error: {message}; run folder {self.dir} (result.json says completed: false)", file=sys.stderr)
         if issubclass(exc_type, KeyboardInterrupt):
             raise SystemExit(130)
-        if issubclass(exc_type, FloatingPointError):
+        if issubclass(exc_type, (FloatingPointError, OSError)):  # a NaN, a full disk: the line above says it all
             raise SystemExit(1)
         return False
 

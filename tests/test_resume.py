@@ -157,6 +157,36 @@ def test_a_kill_while_writing_the_checkpoint_resumes_from_the_previous_one(runs_
     assert not list(folder.glob("*.tmp"))  # the killed writer's half file went when the next writer took the folder
 
 
+# torch.save's second call (the second checkpoint) fails as a full disk does, after writing part of the file
+FULL_DISK = """
+import errno, runpy, sys, torch
+real, calls = torch.save, []
+def save(obj, f, *a, **k):
+    calls.append(1)
+    if len(calls) == 2:
+        f.write(b"PK part of a checkpoint")
+        raise OSError(errno.ENOSPC, "No space left on device")
+    return real(obj, f, *a, **k)
+torch.save = save
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def test_a_full_disk_while_checkpointing_keeps_the_previous_checkpoint_and_resumes(runs_dir, uninterrupted):
+    script, folder = "ppo_baseline.py", runs_dir / "cut"
+    proc = popen(script, *args(script, runs_dir, "cut"), wrapper=("-c", FULL_DISK))
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 1 and "No space left on device" in stderr and "Traceback" not in stderr, stderr
+    assert read_json(folder / "checkpoint.json")["iteration"] == EVERY and not list(folder.glob("*.tmp"))
+    assert torch.load(folder / "checkpoint.pt", weights_only=True)["iteration"] == EVERY  # whole and readable
+    assert rows_logged(folder) == 2 * EVERY  # metrics.csv readable, up to the iteration whose checkpoint failed
+    result = read_json(folder / "result.json")
+    assert result["completed"] is False and "No space left on device" in result["error"]
+    run_script(script, *args(script, runs_dir, "cut"), "--resume")
+    same_run(uninterrupted(script), folder)
+
+
 def test_resume_refuses_another_config_and_names_the_flags(runs_dir):
     script, folder = "ppo_baseline.py", runs_dir / "cut"
     stop_at(popen(script, *args(script, runs_dir, "cut")), folder, EVERY, signal.SIGTERM)
