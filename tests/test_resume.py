@@ -187,6 +187,17 @@ def test_a_full_disk_while_checkpointing_keeps_the_previous_checkpoint_and_resum
     same_run(uninterrupted(script), folder)
 
 
+def test_resume_names_a_truncated_or_bit_flipped_checkpoint(runs_dir):
+    script, folder = "ppo_baseline.py", runs_dir / "cut"
+    stop_at(popen(script, *args(script, runs_dir, "cut")), folder, EVERY, signal.SIGTERM)
+    data, before = (folder / "checkpoint.pt").read_bytes(), read_metrics(folder)
+    for broken in (data[: len(data) // 2], data[:200] + bytes(b ^ 0xFF for b in data[200:600]) + data[600:]):
+        (folder / "checkpoint.pt").write_bytes(broken)
+        proc = run_script(script, *args(script, runs_dir, "cut"), "--resume", check=False)
+        assert proc.returncode == 1 and "is not a readable checkpoint" in proc.stderr, proc.stderr
+        assert "Traceback" not in proc.stderr and read_metrics(folder) == before
+
+
 def test_resume_refuses_another_config_and_names_the_flags(runs_dir):
     script, folder = "ppo_baseline.py", runs_dir / "cut"
     stop_at(popen(script, *args(script, runs_dir, "cut")), folder, EVERY, signal.SIGTERM)
