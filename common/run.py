@@ -34,7 +34,7 @@ from common.envs import (
     random_state_from_plain,
     set_env_rng_states,
 )
-from common.files import atomic_write, lock_run_folder, remove_stale_temporaries
+from common.files import atomic_write, lock_run_folder, remove_stale_temporaries, temporary_name
 from common.flags import RESUME_FREE
 
 PACKAGES = ("torch", "gymnasium", "dm-control", "mujoco", "numpy", "tyro")
@@ -582,9 +582,11 @@ class RunLogger:
         if not self.lines or not (row["iteration"] == 1 or last or now - self.last_line >= PROGRESS_EVERY_S):
             return
         self.last_line = now
-        total = f"{self.total} steps" if self.by_steps else f"{self.total}"
+        # a budget in env steps: the steps are counted against it, not the iterations (which it does not fix)
+        where = (f"iter {row['iteration']}  step {row['global_step']}/{self.total}" if self.by_steps
+                 else f"iter {row['iteration']}/{self.total}  step {row['global_step']}")  # fmt: skip
         self._print(
-            f"iter {row['iteration']}/{total}  step {row['global_step']}  return {row['return_mean']:.1f}  "
+            f"{where}  return {row['return_mean']:.1f}  "
             f"K {row['policy_steps']}  KL {row['kl_traj']:.3g}  SPS {row['sps']:.0f}  "
             f"elapsed {_hms(self.elapsed_before + elapsed)}  "
             f"ETA {_hms(elapsed * (self.total - done) / max(done - self.done_before, 1))}"
@@ -596,10 +598,11 @@ class RunLogger:
 
         os.makedirs(os.path.join(self.dir, "videos"), exist_ok=True)
         path = os.path.join(self.dir, "videos", f"iteration_{iteration:04d}.mp4")
-        with _video_writer(f"{path}.tmp.mp4", fps) as writer:
+        tmp = f"{temporary_name(path)}.mp4"  # imageio picks the format by the extension
+        with _video_writer(tmp, fps) as writer:
             for frame in frames:
                 writer.append_data(frame)
-        os.replace(f"{path}.tmp.mp4", path)
+        os.replace(tmp, path)
         return path
 
     def save_checkpoint(self, state):
@@ -684,10 +687,11 @@ EVAL_SEED_OFFSET = 1_000_000  # evaluation episode k of a run with --seed s is r
 
 
 def eval_summary(returns, seed, checkpoint, **extra):
-    """eval.json's content: the returns, the seeds of their episodes and the checkpoint's absolute path."""
+    """eval.json's content: the returns, the seeds of their episodes and the policy file's name in the run folder
+    (not its absolute path, which a committed or moved run folder would carry from another machine)."""
     return {"episodes": len(returns), "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
             "returns": returns, "seeds": [seed + k for k in range(len(returns))],
-            "checkpoint": os.path.abspath(checkpoint), **extra}  # fmt: skip
+            "checkpoint": os.path.basename(checkpoint), **extra}  # fmt: skip
 
 
 def save_and_evaluate(run, args, agent, obs_rms):

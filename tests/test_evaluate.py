@@ -51,10 +51,10 @@ def test_evaluate_py_keeps_an_eval_json_and_names_a_damaged_checkpoint(trained, 
         assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_scripts_eval_json_records_seeds_and_absolute_checkpoint(trained):
+def test_scripts_eval_json_records_seeds_and_the_policy_file(trained):
     ev = read_json(trained / "eval.json")
     assert ev["seeds"] == [5 + 1_000_000, 5 + 1_000_001] and len(ev["returns"]) == 2
-    assert os.path.isabs(ev["checkpoint"]) and os.path.samefile(ev["checkpoint"], trained / "model.pt")
+    assert ev["checkpoint"] == "model.pt"  # the file in the run folder: no machine's absolute path
 
 
 def test_load_agent_rebuilds_the_trained_agent(trained):
@@ -157,7 +157,7 @@ def test_evaluate_py_from_the_checkpoint_of_a_stopped_run(stopped):
     saved = torch.load(stopped / "checkpoint.pt", weights_only=True)
     out = evaluate(stopped, "--episodes", "2", "--max-steps", "100")
     ev = read_json(stopped / "eval.json")
-    assert os.path.samefile(ev["checkpoint"], stopped / "checkpoint.pt") and ev["iteration"] == saved["iteration"]
+    assert ev["checkpoint"] == "checkpoint.pt" and ev["iteration"] == saved["iteration"]
     assert ev["actions"] == "mean" and f"of iteration {saved['iteration']} (checkpoint.pt)" in out
     agent, obs_rms, config = common.load_agent(stopped)
     assert all(torch.equal(v, saved["state"]["agent"][k]) for k, v in agent.state_dict().items())

@@ -70,13 +70,15 @@ def test_progress_lines_at_most_every_few_seconds(tmp_path, monkeypatch, capsys)
     assert lines[-1].startswith("done: final score 190.00 ")
 
 
-def test_total_timesteps_ends_after_the_batch_that_reaches_it(tmp_path):
-    with logger(tmp_path, total_timesteps=4500, num_iterations=2, run_name="r", quiet=True) as run:
+def test_total_timesteps_ends_after_the_batch_that_reaches_it(tmp_path, capsys):
+    with logger(tmp_path, total_timesteps=4500, num_iterations=2, run_name="r") as run:
         seen = []
         for it in run.iterations(2):  # --num-iterations is ignored under --total-timesteps
             seen.append(it)
             run.log(fake_row(it, 2000 * it))
     assert seen == [1, 2, 3]
+    lines = capsys.readouterr().out.splitlines()  # the steps are counted against the budget, not the iterations
+    assert lines[1].startswith("iter 1  step 2000/4500  ") and lines[-2].startswith("iter 3  step 6000/4500  ")
     result = read_json(tmp_path / "r" / "result.json")
     assert result["budget"] == "--total-timesteps 4500" and result["env_steps"] == 6000 and result["iterations"] == 3
     with logger(tmp_path, num_iterations=2, run_name="s", quiet=True) as run:
