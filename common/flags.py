@@ -6,10 +6,13 @@ Two properties of a flag are declared on its field, once, and read where they ma
 - identity: the flag is part of an experiment's identity (scripts/aggregate.py names the identity flags in which
   two runs of one group, task and seed differ; a flag that is not, such as --output-dir, is never named).
 Fields of the scripts' own Args are neither resume-free nor outside the identity: each changes a number.
-Imports only the standard library, so that the scripts/ tools read it without torch."""
+Imports no torch (only the standard library and tyro), so that the scripts/ tools read it without torch."""
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Annotated
+
+import tyro
 
 
 def flag(default, *, resume_free=False, identity=True):
@@ -61,7 +64,9 @@ class RunFlags:
     """print no progress (a bar in a terminal, otherwise a line per iteration at most every 5 s)"""
     track: bool = flag(False, resume_free=True, identity=False)
     """also log to Weights & Biases (pip install -e ".[wandb]")"""
-    wandb_project: str = flag("ppo-trajkl", resume_free=True, identity=False)
+    wandb_project_name: Annotated[str, tyro.conf.arg(aliases=("--wandb-project",))] = flag(
+        "ppo-trajkl", resume_free=True, identity=False
+    )
     """Weights & Biases project, with --track"""
     wandb_entity: str | None = flag(None, resume_free=True, identity=False)
     """Weights & Biases team or user, with --track (None: your default entity)"""

@@ -418,8 +418,8 @@ class RunLogger:
 
             resume = {"id": checkpoint["wandb_id"], "resume": "allow"} if checkpoint and checkpoint["wandb_id"] else {}
             self.wandb = wandb.init(
-                project=args.wandb_project, entity=args.wandb_entity, name=self.run_name, config=config, dir=self.dir,
-                **resume,
+                project=args.wandb_project_name, entity=args.wandb_entity, name=self.run_name, config=config,
+                dir=self.dir, **resume,
             )  # fmt: skip
             self.wandb.define_metric("global_step")
             self.wandb.define_metric("*", step_metric="global_step")  # x-axis: env steps, as TensorBoard

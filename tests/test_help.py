@@ -86,7 +86,7 @@ def test_script_help(script, capsys, monkeypatch):
     assert exit_info.value.code == 0
     found, entries = problems(capsys.readouterr().out)
     fields = [f.replace("_", "-") for f in module.Args.__dataclass_fields__]
-    assert {f"--{f}" for f in fields} <= {s.split()[0].rstrip(",") for s, _ in entries}  # every field parsed
+    assert {f"--{f}" for f in fields} <= {f for s, _ in entries for f in re.findall(r"--[\w-]+", s)}  # every field
     assert not found, "\n".join(found)
 
 
@@ -108,12 +108,13 @@ def test_run_flags_are_defined_once_and_each_script_lists_them(capsys, monkeypat
         assert not own & set(run_flags), f"{script} declares run flags again: {sorted(own & set(run_flags))}"
         with pytest.raises(SystemExit):
             tyro.cli(module.Args, args=["--help"], prog=f"{script}.py")
-        helps[script] = {s.split()[0].rstrip(","): h for s, h in flag_entries(capsys.readouterr().out)}
+        helps[script] = {f: h for s, h in flag_entries(capsys.readouterr().out) for f in re.findall(r"--[\w-]+", s)}
     for name in run_flags:
         flag = "--" + name.replace("_", "-")
         texts = {helps[script].get(flag) for script in SCRIPTS}
         assert len(texts) == 1 and None not in texts, f"{flag}: {texts}"  # the same text in all nine
     assert helps["spo"]["--threads"].startswith("CPU threads of torch")
+    assert helps["spo"]["--wandb-project"] == helps["spo"]["--wandb-project-name"]  # CleanRL's name, and the old one
 
 
 def test_flag_properties_are_read_from_the_fields():
