@@ -229,6 +229,8 @@ def main(args):
                 logratio = common.gaussian_logprob(newmean, newstd, b_actions) - b_logprobs  # (M,)
                 kl_k1, kl_k3 = common.traj_kl(logratio, b["traj"], args.num_envs)
                 kl_state = common.gaussian_kl(b["means"], b["stds"], newmean, newstd).mean().item()
+                entropy = common.gaussian_entropy(newstd).mean().item()  # of the new policy, per state
+                old_approx_kl = (-logratio).mean().item()  # CleanRL's: the mean of log pi_old - log pi
                 clip_frac = ((logratio.exp() - 1).abs() > args.clip_coef).float().mean().item()
                 explained_var = 1 - (b_returns - b["values"]).var().item() / (b_returns.var().item() + 1e-8)
             run.log({
@@ -236,7 +238,8 @@ def main(args):
                 "return_mean": episodes.returns.mean().item(), "return_min": episodes.returns.min().item(),
                 "return_max": episodes.returns.max().item(), "episode_length": episodes.lengths.float().mean().item(),
                 "policy_steps": policy_steps, "value_steps": value_steps, "kl_traj": kl_k3, "kl_traj_k1": kl_k1,
-                "kl_state": kl_state, "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_fit,
+                "kl_state": kl_state, "old_approx_kl": old_approx_kl, "entropy": entropy,
+                "clip_frac": clip_frac, "policy_loss": pg_loss, "value_loss": value_fit,
                 "explained_variance": explained_var, "policy_std": newstd.mean().item(),
                 "learning_rate": lr, "value_learning_rate": value_lr,
                 **common.clip_stats(grad_norms, args.max_grad_norm), **extra,

@@ -10,6 +10,7 @@ from common.rollout import (
     evaluate,
     flatten,
     gae,
+    gaussian_entropy,
     gaussian_kl,
     gaussian_logprob,
     normalize_advantages,
@@ -33,7 +34,7 @@ from common.trajkl import StopReport, kl_early_stopping, scaling_delta, traj_kl
 
 __all__ = [
     "PAPER_TASKS", "RunningMeanStd", "dmc_tasks", "episode_limit", "make_env", "make_vec_env", "parse_env_id",
-    "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_kl", "gaussian_logprob",
+    "Episodes", "collect_episodes", "evaluate", "flatten", "gae", "gaussian_entropy", "gaussian_kl", "gaussian_logprob",
     "normalize_advantages", "numpy_actor",
     "cpu_supports_bf16", "speed_up",
     "RunFlags", "files",

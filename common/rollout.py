@@ -13,6 +13,11 @@ def gaussian_logprob(mean, std, action):
     return (-((action - mean) ** 2) / (2 * std**2) - std.log() - 0.5 * np.log(2 * np.pi)).sum(-1)
 
 
+def gaussian_entropy(std):
+    """Entropy of a diagonal Gaussian, summed over the last (action) dimension: sum(log std + log(2 pi e) / 2)."""
+    return (std.log() + 0.5 * np.log(2 * np.pi * np.e)).sum(-1)
+
+
 def gaussian_kl(mean_p, std_p, mean_q, std_q):
     """Exact KL(p || q) of two diagonal Gaussians, summed over the last (action) dimension."""
     return (torch.log(std_q / std_p) + (std_p**2 + (mean_p - mean_q) ** 2) / (2 * std_q**2) - 0.5).sum(-1)

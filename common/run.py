@@ -289,6 +289,8 @@ TB_TAGS = {
     "explained_variance": "losses/explained_variance",
     "clip_frac": "losses/clipfrac",
     "kl_state": "losses/approx_kl",
+    "old_approx_kl": "losses/old_approx_kl",
+    "entropy": "losses/entropy",
 }
 PROGRESS_EVERY_S = 5.0  # without a terminal: at most one progress line per this many seconds
 

@@ -102,6 +102,12 @@ def test_gaussian_kl_is_the_closed_form():
     assert common.gaussian_kl(p.mean, p.stddev, q.mean, q.stddev).item() == pytest.approx(expected.item(), rel=1e-6)
 
 
+def test_gaussian_entropy_is_torch_normal_entropy():
+    std = torch.tensor([[0.5, 2.0, 1e-3], [1.0, 1.0, 7.0]])
+    expected = torch.distributions.Normal(torch.zeros_like(std), std).entropy().sum(-1)
+    torch.testing.assert_close(common.gaussian_entropy(std), expected)
+
+
 def test_k3_overflow_is_inf_not_nan():
     logratio = torch.tensor([400.0, 400.0, -1.0])  # l_0 = 800 overflows exp in float64
     k1, k3 = common.traj_kl(logratio, torch.tensor([0, 0, 1]), 2)

@@ -102,6 +102,7 @@ CLEANRL_TAGS = {
     "return_mean": "charts/episodic_return", "sps": "charts/SPS", "learning_rate": "charts/learning_rate",
     "policy_loss": "losses/policy_loss", "value_loss": "losses/value_loss", "clip_frac": "losses/clipfrac",
     "explained_variance": "losses/explained_variance", "kl_state": "losses/approx_kl",
+    "old_approx_kl": "losses/old_approx_kl", "entropy": "losses/entropy",
 }  # fmt: skip
 
 
