@@ -854,6 +854,8 @@ def main(argv=None):
         else:
             print("note: no DMC task that every group has run: no aggregate.png", file=sys.stderr)
         adaptive, fixed = split_by_k(runs, groups)
+        if not adaptive:
+            print("note: no group's policy steps K vary: no policy_steps.png", file=sys.stderr)
         if adaptive:
             plot_per_task(os.path.join(out, "policy_steps.png"), runs, [g for g, _ in adaptive], envs,
                           "policy_steps", "policy steps K", "iteration", "Policy steps K per iteration",

@@ -21,7 +21,7 @@ $COMMON_TAIL_HELP
 
 Exit status: 0 when every run of the grid is completed, 1 when one is not (failed, or running in
 another sweep), 2 on bad arguments, 130 when interrupted (Ctrl-C or SIGTERM stops the runs in progress,
-their result.json says completed: false; re-running the sweep does them again).
+their result.json says completed: false; re-running the sweep resumes them from their checkpoints).
 
 Example (the paper's main table, Table 2):
   scripts/sweep.sh --algos "ppo_trajkl alphappo espo rpo spo spu trpo tr_ppo_rb" \\
