@@ -19,8 +19,8 @@ regenerates the tables and figures from the copies alone (needs pip install -e "
                       sweep's --output-dir and re-run the sweep; its runs resume from their checkpoints
                       (TensorBoard event files stay behind: a resumed run's curves start at its checkpoint,
                       metrics.csv keeps every row). When no run is completed yet, no tables are made.
-  --in-progress DIR   as --checkpoints, but a run not completed goes to DIR/<run folder name>/ instead (RESULTS_DIR
-                      keeps completed runs only; a run's copy in DIR is removed once it has completed)
+  --in-progress DIR   as --checkpoints, but every run not completed goes to DIR/<run folder name>/ instead
+                      (RESULTS_DIR keeps completed runs only; a run's copy in DIR is removed once it has completed)
   -h, --help          this text
 
 Re-running it refreshes the copies (and removes a carried checkpoint once its run has completed, or when run
@@ -50,10 +50,12 @@ while IFS= read -r -d '' config; do
     if completed "$run"; then
         completed=$((completed + 1))
         [[ -n "$wip" ]] && rm -rf "${wip:?}/$name"
-    elif [[ $checkpoints -eq 1 && -f "$run/checkpoint.pt" ]]; then
-        wanted+=(checkpoint.pt checkpoint.json run.log)
-        carried=$((carried + 1))
-        if [[ -n "$wip" ]]; then rm -rf "$dest"; dest="$wip/$name"; fi
+    else
+        if [[ $checkpoints -eq 1 && -f "$run/checkpoint.pt" ]]; then
+            wanted+=(checkpoint.pt checkpoint.json run.log)
+            carried=$((carried + 1))
+        fi
+        if [[ -n "$wip" ]]; then rm -rf "$dest"; dest="$wip/$name"; fi  # nothing unfinished among the results
     fi
     mkdir -p "$dest"
     for f in config.json result.json metrics.csv eval.json checkpoint.pt checkpoint.json run.log; do

@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 
-from conftest import ROOT, read_json, read_metrics, run_script
+from conftest import ROOT, TIMING_COLUMNS, read_json, read_metrics, run_script
 from test_resume import popen, rows_logged
 
 # cartpole-balance, 2 envs: long enough (40 iterations) to be running while the second process starts
@@ -54,6 +54,9 @@ def test_a_second_resume_or_overwrite_on_a_running_folder_is_refused(runs_dir):
     result, config = read_json(folder / "result.json"), read_json(folder / "config.json")
     assert result["completed"] and result["seed"] == 7 and config["args"]["seed"] == 7 and "resumes" not in config
     assert len(read_metrics(folder)) == 40 and len(list(folder.glob("events.out.tfevents.*"))) == 1
+    run_script("ppo_baseline.py", *LONG, "--seed", 7, "--output-dir", runs_dir, "--run-name", "alone")
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]  # noqa: E731
+    assert strip(read_metrics(folder)) == strip(read_metrics(runs_dir / "alone"))  # as if it had been alone
 
 
 def test_run_one_reports_busy_for_a_folder_held_outside_the_sweep(runs_dir):
