@@ -4,6 +4,7 @@ from common import files
 from common.envs import PAPER_TASKS, RunningMeanStd, dmc_tasks, episode_limit, make_env, make_vec_env, parse_env_id
 from common.fast import cpu_supports_bf16, speed_up
 from common.flags import RunFlags
+from common.optim import check_finite, clip_stats, grad_step, warmup_lr
 from common.rollout import (
     Episodes,
     collect_episodes,
@@ -20,15 +21,11 @@ from common.run import (
     RunLogger,
     ValueFit,
     check_common_args,
-    check_finite,
-    clip_stats,
-    grad_step,
     load_agent,
     require,
     save_and_evaluate,
     seed_everything,
     video_due,
-    warmup_lr,
 )
 from common.trajkl import StopReport, kl_early_stopping, scaling_delta, traj_kl
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from common.run import grad_step
+from common.optim import grad_step
 
 
 def traj_kl(logratio, traj, num_traj):

@@ -245,3 +245,16 @@ print(json.dumps([before, blas()]))
     if not before or max(before) < 2:
         pytest.skip(f"numpy's BLAS runs on one thread here already ({before})")
     assert after == [1] * len(before)
+
+
+def test_the_maths_modules_import_nothing_of_the_run_infrastructure():
+    """trajkl (the criterion and its loop), rollout (episodes, GAE, KL estimates) and optim (the gradient step) read
+    as maths: no import of the run folder, its writers, its flags or its files."""
+    import ast
+
+    infrastructure = {"common.run", "common.files", "common.flags", "common.fast"}
+    for name in ("trajkl", "rollout", "optim"):
+        tree = ast.parse((ROOT / "common" / f"{name}.py").read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        assert not imported & infrastructure, f"common/{name}.py imports {sorted(imported & infrastructure)}"
