@@ -1,7 +1,9 @@
 """What every script shares and no reader needs to see to understand an algorithm (README: the scripts)."""
 
 from common import files
+from common.checks import check_common_args, require
 from common.envs import PAPER_TASKS, RunningMeanStd, dmc_tasks, episode_limit, make_env, make_vec_env, parse_env_id
+from common.evaluation import load_agent, save_and_evaluate
 from common.fast import cpu_supports_bf16, speed_up
 from common.flags import RunFlags
 from common.optim import check_finite, clip_stats, grad_step, warmup_lr
@@ -17,16 +19,7 @@ from common.rollout import (
     normalize_advantages,
     numpy_actor,
 )
-from common.run import (
-    RunLogger,
-    ValueFit,
-    check_common_args,
-    load_agent,
-    require,
-    save_and_evaluate,
-    seed_everything,
-    video_due,
-)
+from common.run import RunLogger, ValueFit, seed_everything, video_due
 from common.trajkl import StopReport, kl_early_stopping, scaling_delta, traj_kl
 
 __all__ = [

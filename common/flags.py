@@ -2,7 +2,7 @@
 Every script's Args extends RunFlags and holds only its algorithm's (and its experiment's) hyperparameters.
 
 Two properties of a flag are declared on its field, once, and read where they matter:
-- resume_free: the flag may differ on --resume (it changes no number of the run; common.run checks the others);
+- resume_free: the flag may differ on --resume (it changes no number of the run; common.checks checks the others);
 - identity: the flag is part of an experiment's identity (scripts/aggregate.py names the identity flags in which
   two runs of one group, task and seed differ; a flag that is not, such as --output-dir, is never named).
 Fields of the scripts' own Args are neither resume-free nor outside the identity: each changes a number.

@@ -25,7 +25,7 @@ from dm_control.utils import rewards
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import common  # noqa: E402
-from common.run import EVAL_SEED_OFFSET  # noqa: E402
+from common.evaluation import EVAL_SEED_OFFSET  # noqa: E402
 
 RAIL_END = 1.75  # cartpole: "at the end of the rail", within 0.05 of the slider's limit of 1.8
 

@@ -24,7 +24,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import common  # noqa: E402
-from common.run import EVAL_SEED_OFFSET, eval_summary, policy_file  # noqa: E402
+from common.evaluation import EVAL_SEED_OFFSET, eval_summary, policy_file  # noqa: E402
 
 
 def main():

@@ -125,13 +125,15 @@ def test_flag_properties_are_read_from_the_fields():
     sys.path.insert(0, str(ROOT / "scripts"))
     import aggregate
 
+    import common.checks
     import common.flags
-    import common.run
 
     fields = {f.name: f.metadata for f in dataclasses.fields(common.flags.RunFlags)}
-    assert common.run.RESUME_FREE == {n for n, m in fields.items() if m["resume_free"]}
+    assert common.checks.RESUME_FREE == {n for n, m in fields.items() if m["resume_free"]}
     assert aggregate.RUN_LOCAL_ARGS == {n for n, m in fields.items() if not m["identity"]} | {"env_id"}
-    assert "run_name" in common.run.RESUME_FREE and "threads" not in common.run.RESUME_FREE  # a renamed folder resumes
+    assert (
+        "run_name" in common.checks.RESUME_FREE and "threads" not in common.checks.RESUME_FREE
+    )  # a renamed folder resumes
     assert "bf16" not in aggregate.RUN_LOCAL_ARGS and "output_dir" in aggregate.RUN_LOCAL_ARGS
 
 
