@@ -1,6 +1,6 @@
 """AlphaPPO (Xu et al. 2023): PPO's surrogate regularised by an alpha-divergence to the old policy, unclipped.
 
-Loss: L = sum[(1 - beta)(-r A) + beta D_alpha(r)] / N (`alphappo_loss`, line 174); alpha 2.5, beta 0.45, lr 1e-4,
+Loss: L = sum[(1 - beta)(-r A) + beta D_alpha(r)] / N (`alphappo_loss`, line 128); alpha 2.5, beta 0.45, lr 1e-4,
 13 epochs, grad-norm 0.1 (Table 5). D_alpha(r) = (r^(1-alpha) - 1) / (alpha (alpha - 1)) with the limits -log r
 (alpha = 1) and r log r (alpha = 0), r clamped to [1e-8, 1e8]: the authors' code, on which Table 5 was tuned
 (`--divergence authors`). `--divergence centred` adds (r - 1) / alpha: mean 0 and expected gradient 0 under

@@ -1,6 +1,6 @@
 """RPO, Reflective Policy Optimization (Gan et al. 2024, ICML; not CleanRL's Robust Policy Optimization).
 
-Loss (`rpo_loss`, line 178): with the PPO-clip term L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on
+Loss (`rpo_loss`, line 132): with the PPO-clip term L0_t = min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t) and, on
 consecutive steps (t, t+1) of one episode, the reflective term L1_t = min(r_t r_{t+1} A_{t+1}, clip(r_t, 1-eps,
 1+eps) clip(r_{t+1}, 1-eps1, 1+eps1) A_{t+1}), L = -sum_j [mean_t L0_t + beta mean_(t,t+1) L1_t]: each trajectory
 j's means, summed over the trajectories, as the paper's authors' code (`--loss-scale sample`: -[mean L0 + beta

@@ -1,6 +1,6 @@
 """SPO, Simple Policy Optimization (Xie et al. 2025, "Simple Policy Optimization", ICML 2025).
 
-Loss: L = -sum[r A - |A| (r - 1)^2 / (2 eps)] / N (`spo_loss`, line 164), minimised with --update-epochs full-batch
+Loss: L = -sum[r A - |A| (r - 1)^2 / (2 eps)] / N (`spo_loss`, line 118), minimised with --update-epochs full-batch
 steps. The quadratic penalty replaces PPO's clipping: for fixed A the objective is a parabola in r whose maximum
 is r = 1 + sign(A) eps, so a ratio beyond the trust region is pulled back instead of only losing its gradient.
 
