@@ -128,26 +128,29 @@ def test_sigterm_writes_a_checkpoint_of_the_last_iteration_then_resume(runs_dir,
     same_run(uninterrupted(script), folder)
 
 
-# torch.save's second call (the second checkpoint) writes half a file, then the process is SIGKILLed
-DIE_WHILE_SAVING = """
-import os, runpy, signal, sys, torch
-real, calls = torch.save, []
+# torch.save's second call (the second checkpoint) writes part of the file, then the process is SIGKILLed (kill) or
+# the write fails as a full disk does (enospc): python -c SAVE_FAULT FAULT SCRIPT ARGS...
+SAVE_FAULT = """
+import errno, os, runpy, signal, sys, torch
+fault, real, calls = sys.argv[1], torch.save, []
 def save(obj, f, *a, **k):
     calls.append(1)
     if len(calls) == 2:
-        f.write(b"PK half a checkpoint")
+        f.write(b"PK part of a checkpoint")
         f.flush()
-        os.kill(os.getpid(), signal.SIGKILL)
+        if fault == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        raise OSError(errno.ENOSPC, "No space left on device")
     return real(obj, f, *a, **k)
 torch.save = save
-sys.argv = sys.argv[1:]
+sys.argv = sys.argv[2:]
 runpy.run_path(sys.argv[0], run_name="__main__")
 """
 
 
 def test_a_kill_while_writing_the_checkpoint_resumes_from_the_previous_one(runs_dir, uninterrupted):
     script, folder = "ppo_baseline.py", runs_dir / "cut"
-    proc = popen(script, *args(script, runs_dir, "cut"), wrapper=("-c", DIE_WHILE_SAVING))
+    proc = popen(script, *args(script, runs_dir, "cut"), wrapper=("-c", SAVE_FAULT, "kill"))
     proc.communicate(timeout=300)
     assert proc.returncode == -signal.SIGKILL
     assert read_json(folder / "checkpoint.json")["iteration"] == EVERY  # the first checkpoint is still the one
@@ -157,25 +160,9 @@ def test_a_kill_while_writing_the_checkpoint_resumes_from_the_previous_one(runs_
     assert not list(folder.glob("*.tmp"))  # the killed writer's half file went when the next writer took the folder
 
 
-# torch.save's second call (the second checkpoint) fails as a full disk does, after writing part of the file
-FULL_DISK = """
-import errno, runpy, sys, torch
-real, calls = torch.save, []
-def save(obj, f, *a, **k):
-    calls.append(1)
-    if len(calls) == 2:
-        f.write(b"PK part of a checkpoint")
-        raise OSError(errno.ENOSPC, "No space left on device")
-    return real(obj, f, *a, **k)
-torch.save = save
-sys.argv = sys.argv[1:]
-runpy.run_path(sys.argv[0], run_name="__main__")
-"""
-
-
 def test_a_full_disk_while_checkpointing_keeps_the_previous_checkpoint_and_resumes(runs_dir, uninterrupted):
     script, folder = "ppo_baseline.py", runs_dir / "cut"
-    proc = popen(script, *args(script, runs_dir, "cut"), wrapper=("-c", FULL_DISK))
+    proc = popen(script, *args(script, runs_dir, "cut"), wrapper=("-c", SAVE_FAULT, "enospc"))
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 1 and "No space left on device" in stderr and "Traceback" not in stderr, stderr
     assert read_json(folder / "checkpoint.json")["iteration"] == EVERY and not list(folder.glob("*.tmp"))
