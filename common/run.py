@@ -60,6 +60,14 @@ class RunLogger:
         self.run_name, self.dir = make_run_folder(args)
         self.lock = lock_run_folder(self.dir)  # before anything is written or cleared; held until close()
         remove_stale_temporaries(self.dir)  # a killed writer's: no other writer is in the folder now
+        # A SIGTERM or SIGINT from here on stops the run with result.json; one during the setup at the first
+        # iteration, inside the training loop's `with` (raised in here, it would skip __exit__).
+        signals.arm()
+        with signals.deferred(stop_at_end=False):
+            self._set_up(args, script_file, envs, extra_config)
+
+    def _set_up(self, args, script_file, envs, extra_config):
+        """--overwrite or --resume, config.json, the metric writers, the progress line."""
         self.checkpoint_path = os.path.join(self.dir, "checkpoint.pt")
         if args.overwrite:
             clear_outputs(self.dir)
@@ -79,7 +87,6 @@ class RunLogger:
             self.dir, config, rows=self.rows if checkpoint else None, global_step=self.env_steps,
             wandb_id=checkpoint["wandb_id"] if checkpoint else None, track=track if args.track else None,
         )  # fmt: skip
-        signals.arm()
         self.by_steps = args.total_timesteps > 0  # which budget ends the run
         self.total = args.total_timesteps if self.by_steps else args.num_iterations
         done_before = self.env_steps if self.by_steps else self.iteration
@@ -104,6 +111,7 @@ class RunLogger:
         """1, 2, ..., num_iterations, remembered for error messages; with --total-timesteps, until the first
         logged batch that reaches it instead."""
         while (self.env_steps < self.total) if self.by_steps else (self.iteration < num_iterations):
+            signals.stop_if_signalled()  # one received while the run was set up
             self.iteration += 1
             yield self.iteration
 

@@ -48,13 +48,14 @@ def take():
 
 
 @contextlib.contextmanager
-def deferred():
+def deferred(stop_at_end=True):
     """A SIGTERM or SIGINT inside the block stops the run at its end: a metrics.csv row and the snapshot of its
-    iteration (what the checkpoint at the stop saves) change together, so the checkpoint is of the last row."""
+    iteration (what the checkpoint at the stop saves) change together, so the checkpoint is of the last row.
+    stop_at_end=False (the run folder's setup, outside the training loop's `with`): at the next check instead."""
     _SIGNAL["depth"] += 1
     try:
         yield
     finally:
         _SIGNAL["depth"] -= 1
-    if _SIGNAL["depth"] == 0:
+    if _SIGNAL["depth"] == 0 and stop_at_end:
         stop_if_signalled()

@@ -84,3 +84,38 @@ def test_slurm_time_limit_through_run_one(tmp_path, trial):
     assert proc.returncode == 1 and f"FAILED {name}" in stdout, stdout
     with pytest.raises(ProcessLookupError):
         os.kill(python, 0)  # no python left behind
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_while_the_run_folder_is_set_up_still_writes_result_json(tmp_path, monkeypatch, sig):
+    """A SIGTERM or SIGINT that lands inside RunLogger() (metrics.csv is there: a sweep's Ctrl-C can come now) stops
+    the run at its first iteration, inside the training loop's `with`, so result.json says completed: false. Raised
+    in the constructor, it skipped __exit__ and left no result.json (a sweep test's Ctrl-C hit that once)."""
+    import common.run
+    import ppo_baseline
+    from common import signals
+
+    real_progress = common.run.Progress
+
+    def progress_hit_by_a_signal(*a, **kw):  # the last step of the setup, after metrics.csv is created
+        assert (tmp_path / "r" / "metrics.csv").exists()
+        signal.raise_signal(sig)  # the handler runs at once: before the fix, a KeyboardInterrupt out of RunLogger()
+        return real_progress(*a, **kw)
+
+    monkeypatch.setattr(common.run, "Progress", progress_hit_by_a_signal)
+    saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    args = ppo_baseline.Args(env_id="cartpole-balance", output_dir=str(tmp_path), run_name="r", quiet=True)
+    trained = []
+    try:
+        with pytest.raises(SystemExit) as stop:
+            with common.RunLogger(args, ppo_baseline.__file__) as run:
+                for iteration in run.iterations(3):
+                    trained.append(iteration)
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+        signals.take()
+    assert stop.value.code == 130 and trained == []
+    result = read_json(tmp_path / "r" / "result.json")
+    assert result["completed"] is False and result["iterations"] == 0, result
+    assert result["error"] == f"interrupted at iteration 0 ({signal.Signals(sig).name})", result
