@@ -8,18 +8,17 @@ usage() {
 usage: scripts/run_one.sh ALGO ENV SEED OUTPUT_DIR [EXTRA ARGS...]
 
 Runs python ALGO.py --env-id ENV --seed SEED --output-dir OUTPUT_DIR --run-name ENV__ALGO__SEED --threads 1
-[EXTRA ARGS...] with OMP_NUM_THREADS=1 (python: \$PYTHON, else \`python\`), its output appended to run.log in the
-run folder, whose .lock it holds (and hands down to the run) while it runs. A completed run is skipped; an
-unfinished one resumed from its checkpoint (--resume), or redone without one (--overwrite). SIGTERM, SIGINT or
-SIGHUP stop the run as Ctrl-C would (it checkpoints); so does SIGUSR1, SLURM's warning of the time limit, after
-which the SLURM job requeues itself to resume the run. EXTRA ARGS go after the defaults, so they override them,
-but not those it sets (--seed, --env-id, --output-dir, --run-name, --resume, --overwrite, in any spelling).
+EXTRA ARGS (python: \$PYTHON, else \`python\`; OMP_NUM_THREADS=1), its output appended to the run folder's run.log,
+holding the folder's .lock (handed down to the run). Skips a completed run, resumes an unfinished one from its
+checkpoint (--resume), redoes one without (--overwrite). SIGTERM, SIGINT and SIGHUP stop the run as Ctrl-C would (it
+checkpoints); SIGUSR1, SLURM's warning of the time limit, also requeues the SLURM job to resume it. EXTRA ARGS
+override the defaults, not the flags it sets (--seed, --env-id, --output-dir, --run-name, --resume, --overwrite).
 
   -h, --help   this text
 
-Prints a line as it starts (start NAME) and one as it ends (done, FAILED, skip or busy NAME ...), and writes the
-attempt's exit status to exit_code in the run folder. Exit status: 0 completed or skipped, 1 the run failed,
-2 bad arguments, 75 another process holds the run folder.
+Prints "start NAME" and, at the end, "done", "FAILED", "skip" or "busy NAME ..."; the exit status also goes to
+exit_code in the run folder. Exit status: 0 completed or skipped, 1 failed, 2 bad arguments, 75 another process
+holds the run folder.
 EOF
 }
 
@@ -41,12 +40,12 @@ exec 9>>"$lock"
 flock -w 10 9 || { echo "busy $name (process $(cat "$lock" 2>/dev/null || echo '?') holds $lock)"; exit 75; }
 echo "$$" >"$lock"  # the holder's pid, which a refused writer names (the run writes its own over it)
 # The script refuses a folder with a run in it unless told to continue it (--resume) or to clear it (--overwrite).
-next="$("$PY" "$HERE/sweep_state.py" next "$run_dir")"
-mode=() note="" detail="${next#*$'\t'}"
-case "${next%%$'\t'*}" in
-    skip) echo "skip $name (already completed)"; exit 0 ;;
-    resume) mode=(--resume) note=" (${detail%%;*})" ;;  # (resumable at iteration I/N)
-    overwrite) mode=(--overwrite) ;;
+state="$("$PY" "$HERE/sweep_state.py" check --held "$run_dir")" || true
+mode=() note="" detail="${state#*$'\t'}"
+case "${state%%$'\t'*}" in
+    completed) echo "skip $name (already completed)"; exit 0 ;;
+    resumable) mode=(--resume) note=" (${detail%%;*})" ;;  # (resumable at iteration I/N)
+    *) [[ -z "$(ls -A "$run_dir" | grep -vxE 'run\.log|\.lock|exit_code(\.tmp)?')" ]] || mode=(--overwrite) ;;
 esac
 
 # SIGTERM, SIGINT, SIGHUP, SIGUSR1: python gets a SIGTERM (it checkpoints). Trapped before it starts: none is lost.

@@ -7,18 +7,18 @@ usage() {
     cat <<EOF
 usage: scripts/sweep.sh --algos "A B" --envs "E F" --seeds S [--jobs N] [--output-dir DIR] [--dry-run] [-- ARGS...]
 
-Runs every (algo, env, seed) of the grid not yet completed through scripts/run_one.sh, N at a time, which resumes
-an unfinished run from its checkpoint: re-running a sweep (after a crash, a failed run or a Ctrl-C, or with more
-seeds) runs what is left. Prints a line as each run ends, then the state of the runs, as scripts/sweep_status.sh
-DIR does. A run's log is DIR/{env}__{algo}__{seed}/run.log.
+Runs every (algo, env, seed) of the grid not yet completed through scripts/run_one.sh, N at a time; an unfinished
+run resumes from its checkpoint, so re-running a sweep (after a crash, a Ctrl-C, or with more seeds) runs what is
+left. Prints a line as each run ends, then the runs' state (as scripts/sweep_status.sh DIR). Each run's log:
+DIR/{env}__{algo}__{seed}/run.log.
 
 $COMMON_FLAGS_HELP
   --jobs N            runs at a time (default: the number of cores, $(nproc))
   --dry-run           print the runs it would start, start none
 $COMMON_TAIL_HELP
 
-Exit status: 0 when every run of the grid is completed, 1 when one is not (failed, or running in another sweep),
-2 on bad arguments, 130 when interrupted (Ctrl-C or SIGTERM stops the runs, which checkpoint). Needs bash 5.1.
+Exit status: 0 every run completed, 1 one not (failed, or running in another sweep), 2 bad arguments, 130
+interrupted (Ctrl-C or SIGTERM stops the runs, which checkpoint). Needs bash 5.1.
 EOF
 }
 
@@ -29,14 +29,8 @@ require_positive_int --jobs "$JOBS"
 ((BASH_VERSINFO[0] * 100 + BASH_VERSINFO[1] >= 501)) || die "needs bash 5.1 or newer (wait -p), not $BASH_VERSION"
 make_grid
 pending run
-if [[ $DRY_RUN -eq 1 ]]; then
-    echo "# dry run: $NOTE; $N_TODO to run, $JOBS at a time, in $OUTPUT_DIR"
-    while IFS=$'\t' read -r algo env seed _; do
-        quoted "$HERE/run_one.sh" "$algo" "$env" "$seed" "$OUTPUT_DIR" ${EXTRA[@]+"${EXTRA[@]}"}
-    done <<<"$TODO"
-    exit 0
-fi
-echo "sweep: $NOTE; running $N_TODO, $JOBS at a time, in $OUTPUT_DIR"
+[[ $DRY_RUN -eq 1 ]] && echo "# dry run: $NOTE; $N_TODO to run, $JOBS at a time, in $OUTPUT_DIR" \
+    || echo "sweep: $NOTE; running $N_TODO, $JOBS at a time, in $OUTPUT_DIR"
 
 # A Ctrl-C reaches this script only (a script's background commands ignore SIGINT): stop() passes a SIGTERM on.
 declare -A running=()  # pid -> run name
@@ -64,11 +58,14 @@ reap() {
         "${#running[@]}" "$failed" "$((N_TODO - started))" "$name"
 }
 while IFS=$'\t' read -r algo env seed name; do
+    cmd=("$HERE/run_one.sh" "$algo" "$env" "$seed" "$OUTPUT_DIR" ${EXTRA[@]+"${EXTRA[@]}"})
+    [[ $DRY_RUN -eq 0 ]] || { quoted "${cmd[@]}"; continue; }
     while [[ ${#running[@]} -ge $JOBS ]]; do reap; done
     [[ $interrupted -eq 0 ]] || break
-    "$HERE/run_one.sh" "$algo" "$env" "$seed" "$OUTPUT_DIR" ${EXTRA[@]+"${EXTRA[@]}"} </dev/null &
+    "${cmd[@]}" </dev/null &
     running[$!]="$name" started=$((started + 1))
 done <<<"$TODO"
+[[ $DRY_RUN -eq 0 ]] || exit 0
 while [[ ${#running[@]} -gt 0 ]]; do reap; done
 trap - INT TERM HUP
 

@@ -47,8 +47,8 @@ make_grid() {
 # pending WHAT: sets TODO (the rows neither completed nor running), N_TODO and NOTE, and records the grid (not in a
 # dry run). With nothing to do, says so (nothing to WHAT) and exits with the status of the report.
 pending() {
-    { IFS=$'\t' read -r N_TODO NOTE; TODO="$(cat)"; } < <("$PY" "$HERE/sweep_state.py" pending "$OUTPUT_DIR" <<<"$GRID")
-    [[ $DRY_RUN -eq 1 ]] || { mkdir -p "$OUTPUT_DIR" && "$PY" "$HERE/sweep_state.py" record "$OUTPUT_DIR" <<<"$GRID"; }
+    { IFS=$'\t' read -r N_TODO NOTE; TODO="$(cat)"; } < <("$PY" "$HERE/sweep_state.py" pending "$OUTPUT_DIR" \
+        $([[ $DRY_RUN -eq 1 ]] || echo --record) <<<"$GRID")
     [[ $N_TODO -eq 0 ]] || return 0
     echo "$(basename "$0" .sh): $NOTE: nothing to $1"
     [[ $DRY_RUN -eq 1 ]] || report

@@ -9,12 +9,12 @@ usage: scripts/sweep_slurm.sh --algos "A B" --envs "E F" --seeds S [--output-dir
            [--partition P] [--time T] [--mem M] [--cpus-per-task C] [--max-concurrent K]
            [--job-name NAME] [--signal-seconds S] [--sbatch-args "..."] [-- ARGS...]
 
-Submits a SLURM job array (DIR/slurm/sweep_TIMESTAMP_K.sbatch, split at the cluster's MaxArraySize) whose task i
-runs the i-th (algo, env, seed) of the grid not yet completed (nor running) through scripts/run_one.sh, which
-resumes an unfinished run from its checkpoint: re-submitting the sweep submits what is left. --signal-seconds
-before a task's time limit, its run checkpoints and the task requeues itself to resume it; a task cancelled with
-scancel is not requeued. A run's log is DIR/{env}__{algo}__{seed}/run.log, SLURM's output is in DIR/slurm/. DIR,
-the repository and the python (\$PYTHON, else \`python\`, by absolute path) must be visible from the compute nodes.
+Submits a SLURM job array (DIR/slurm/sweep_TIMESTAMP_K.sbatch; several at the cluster's MaxArraySize) whose task
+i runs, through scripts/run_one.sh, the i-th (algo, env, seed) of the grid neither completed nor running; an
+unfinished run resumes from its checkpoint, so re-submitting runs what is left. --signal-seconds before its time
+limit a task's run checkpoints and the task requeues itself (not after scancel). Logs: DIR/{env}__{algo}__{seed}/
+run.log, SLURM's in DIR/slurm/. DIR, the repository and the python (\$PYTHON, else \`python\`) must be visible
+from the compute nodes.
 
 $COMMON_FLAGS_HELP
   --partition P       sbatch --partition (default: the cluster's default partition)
@@ -29,7 +29,7 @@ $COMMON_FLAGS_HELP
   --dry-run           print the sbatch script(s); write and submit nothing
 $COMMON_TAIL_HELP
 
-Progress: scripts/sweep_status.sh DIR (and squeue --me). Example, Table 2 (1040 runs of 6.4M steps):
+Progress: scripts/sweep_status.sh DIR (and squeue --me). Table 2 at the paper's scale, 1040 runs:
   scripts/sweep_slurm.sh --algos "ppo_trajkl alphappo espo rpo spo spu trpo tr_ppo_rb" --envs paper \\
       --seeds 10 --output-dir ~/runs/table2 --time 24:00:00 --mem 4G --max-concurrent 200
 EOF

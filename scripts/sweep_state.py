@@ -25,7 +25,6 @@ import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRID_FILE = "sweep_runs.tsv"
-SWEEP_FILES = {"run.log", ".lock", "exit_code", "exit_code.tmp"}  # run_one.sh's own files in a run folder
 STATES = ("completed", "running", "resumable", "failed", "missing")
 
 
@@ -63,8 +62,8 @@ def parse_seeds(text):
 
 
 def env_name(env_id):
-    """The env part of a run name, as common.run.RunLogger spells it (common.parse_env_id(env_id)[1] with / as
-    _), without importing dm_control: `dm_control/x-y-v0` -> `x-y`, `Hopper-v5` -> `Hopper-v5`."""
+    """The env part of a run name, as common.folder spells it (common.parse_env_id(env_id)[1] with / as _), without
+    importing dm_control: `dm_control/x-y-v0` -> `x-y`, `Hopper-v5` -> `Hopper-v5`."""
     if env_id.startswith("dm_control/"):
         env_id = env_id[len("dm_control/") :].removesuffix("-v0")
     return env_id.replace("/", "_")
@@ -89,8 +88,7 @@ def grid(algos, envs, seeds):
                                  ("--seeds", seeds.strip(), "10")]:  # fmt: skip
         if not given:
             fail(f"{flag} is required (e.g. {flag} {example})")
-    scripts = {f[:-3] for f in os.listdir(ROOT) if f.endswith(".py") and not f.startswith(("_", "test"))}
-    known = sorted(scripts - {"setup", "conftest"})
+    known = sorted({f[:-3] for f in os.listdir(ROOT) if f.endswith(".py")} - {"setup", "conftest"})
     for algo in algos:
         if algo not in known:
             fail(f"unknown algorithm script {algo!r} (no {algo}.py in {ROOT}); available: {' '.join(known)}")
@@ -134,8 +132,8 @@ def check_run_args(tool, args):
            "--output-dir": ("the OUTPUT_DIR argument", "--output-dir (before --)"),
            "--run-name": ("nothing: run names are {env}__{algo}__{seed} (one output folder per variant)",) * 2,
            **{f: (mode, mode) for f in ("--resume", "--overwrite", "--no-resume", "--no-overwrite")}}  # fmt: skip
-    flags = [(arg, arg.split("=", 1)[0].replace("_", "-")) for arg in args if arg.startswith("--")]
-    refused = [(arg, flag) for arg, flag in flags if flag in use]
+    refused = [(arg, arg.split("=", 1)[0].replace("_", "-")) for arg in args if arg.startswith("--")]
+    refused = [(arg, flag) for arg, flag in refused if flag in use]
     for arg, flag in refused:
         why = f"{tool} sets {flag} itself; use {use[flag][tool != 'run_one.sh']}"
         print(f"error: {arg!r} in the arguments for the runs: {why}", file=sys.stderr)
@@ -180,23 +178,20 @@ def stop_reason(run_dir, result, problem):
             code = f.read().strip()
     except FileNotFoundError:
         code = None
-    killed = None
-    if code and code.isdigit() and 128 < int(code) < 128 + 65:  # killed by signal N: exit status 128 + N
-        number = int(code) - 128
+    if code and code.isdigit() and 128 < int(code) < 128 + 65 and code != "130":  # killed by signal N: 128 + N
+        number = int(code) - 128  # (python could not write result.json: any there is an earlier attempt's)
         name = next((s.name for s in signal.Signals if s == number), f"signal {number}")
-        killed = f"killed ({name}; out of memory?)" if number == signal.SIGKILL else f"killed ({name})"
-    if killed and code != "130":  # python could not write result.json: any there is an earlier attempt's
-        return killed
-    if problem:
-        return problem
-    if result is not None:
-        return str(result.get("error") or "result.json says completed: false")
+        return f"killed ({name}; out of memory?)" if number == signal.SIGKILL else f"killed ({name})"
+    if problem or result is not None:
+        return problem or str(result.get("error") or "result.json says completed: false")
     if config_problem := read_json_object(os.path.join(run_dir, "config.json"))[1]:
         return config_problem
     log = last_error_line(os.path.join(run_dir, "run.log"))
     if code is None:
         return f"killed: no result.json and no exit status ({log})"
-    return killed or ("exited 0 without writing result.json" if code == "0" else f"exit {code}: {log}")
+    if code in ("0", "130"):
+        return "exited 0 without writing result.json" if code == "0" else "killed (SIGINT)"
+    return f"exit {code}: {log}"
 
 
 def run_state(run_dir, locked=None):
@@ -214,9 +209,7 @@ def run_state(run_dir, locked=None):
         except FileNotFoundError:
             pass
         except BlockingIOError:
-            locked = True
-    if locked:
-        return "running", "an attempt holds .lock"
+            return "running", "an attempt holds .lock"
     reason = stop_reason(run_dir, result, problem)
     if not os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
         return "failed", reason
@@ -242,37 +235,27 @@ def cmd_name(a):
 
 def cmd_check(a):
     """print a run folder's state and its detail, tab-separated; exit 0 iff completed"""
-    state, detail = run_state(a.run_dir)
+    state, detail = run_state(a.run_dir, locked=False if a.held else None)
     print(f"{state}\t{detail}")
     raise SystemExit(0 if state == "completed" else 1)
 
 
-def cmd_next(a):
-    """print what run_one.sh, holding the folder's lock, does next: skip, resume (from the checkpoint), overwrite
-    (an unfinished attempt's files are there: the script refuses them without --overwrite) or new"""
-    state, detail = run_state(a.run_dir, locked=False)
-    files = set(os.listdir(a.run_dir)) - SWEEP_FILES if os.path.isdir(a.run_dir) else ()
-    print({"completed": "skip", "resumable": "resume"}.get(state, "overwrite" if files else "new") + f"\t{detail}")
-
-
 def cmd_pending(a):
-    """print the grid's rows (stdin) neither completed nor running, after a line: their number, a note on the rest"""
+    """print the grid's rows (stdin) neither completed nor running, after a line: their number, a note on the rest;
+    with --record, first add the rows to OUTPUT_DIR/sweep_runs.tsv, so that the status knows which runs are missing"""
     rows = read_grid(sys.stdin)
+    if a.record:
+        os.makedirs(a.output_dir, exist_ok=True)
+        with open(os.path.join(a.output_dir, GRID_FILE), "a+") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)  # sweeps into one folder may record at once: one at a time, each row once
+            f.seek(0)
+            seen = {r[3] for r in read_grid(f)}
+            f.write(format_grid(r for r in rows if r[3] not in seen))
     states = [run_state(os.path.join(a.output_dir, r[3]))[0] for r in rows]
     todo = [r for r, s in zip(rows, states) if s not in ("completed", "running")]
     note = f"{len(rows)} runs, {states.count('completed')} already completed"
     note += f", {states.count('running')} running elsewhere (not started again)" if "running" in states else ""
     sys.stdout.write(f"{len(todo)}\t{note}\n" + format_grid(todo))
-
-
-def cmd_record(a):
-    """add the grid's rows (stdin) to OUTPUT_DIR/sweep_runs.tsv, so that the status knows which runs are missing"""
-    rows = read_grid(sys.stdin)
-    with open(os.path.join(a.output_dir, GRID_FILE), "a+") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)  # sweeps into one folder may record at once: one at a time, every row once
-        f.seek(0)
-        seen = {r[3] for r in read_grid(f)}
-        f.write(format_grid(r for r in rows if r[3] not in seen))
 
 
 def cmd_report(a):
@@ -291,28 +274,25 @@ def cmd_report(a):
             fcntl.flock(f, fcntl.LOCK_SH)  # not while a launcher adds to it
             rows, source = read_grid(f), GRID_FILE
     else:  # no grid known: the folders named like runs, none of which can be missing
-        names = sorted(n for n in os.listdir(a.output_dir) if os.path.isdir(os.path.join(a.output_dir, n)))
-        rows = [(*parse_run_name(n), n) for n in names if parse_run_name(n)]
-        source = "the run folders found (no grid known: none counts as missing)"
+        rows = [(*parse_run_name(n), n) for n in sorted(os.listdir(a.output_dir)) if parse_run_name(n)]
+        rows, source = [r for r in rows if os.path.isdir(os.path.join(a.output_dir, r[3]))], "the run folders found"
+        source += " (no grid known: none counts as missing)"
     if not rows:
         fail(f"{a.output_dir} holds no run folder of a sweep ({{env}}__{{algo}}__{{seed}}) and no {GRID_FILE}: "
              "is it the sweep's --output-dir?")  # fmt: skip
     by_state = {state: [] for state in STATES}
     for *_, name in rows:
         state, detail = run_state(os.path.join(a.output_dir, name))
-        by_state[state].append((name, detail))
+        by_state[state].append((name, detail, os.path.join(a.output_dir, name, "run.log")))
     print(f"{a.output_dir}: {len(rows)} runs ({source}): " + ", ".join(f"{len(v)} {k}" for k, v in by_state.items()))
     for state in ("failed", "resumable", "running", "missing", "completed"):
         entries = by_state[state]
         shown = entries if a.all or state == "failed" else [] if state == "completed" else entries[:20]
         if shown:
             print(f"{state}:")
-        for name, detail in shown:
-            log = os.path.join(a.output_dir, name, "run.log")
-            if state in ("failed", "resumable"):
-                print(f"  {name}  log: {log}\n      {detail}")
-            else:
-                print(f"  {name}" + {"running": f"  log: {log}", "completed": f"  ({detail})"}.get(state, ""))
+        for name, detail, log in shown:
+            more = {"running": f"  log: {log}", "completed": f"  ({detail})", "missing": ""}
+            print(f"  {name}" + more.get(state, f"  log: {log}\n      {detail}"))
         if shown and len(shown) < len(entries):
             print(f"  ... and {len(entries) - len(shown)} more (--all lists them)")
     raise SystemExit(0 if len(by_state["completed"]) == len(rows) else 1)
@@ -321,8 +301,8 @@ def cmd_report(a):
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    commands = {cmd_grid: [], cmd_name: ["algo", "env", "seed"], cmd_check: ["run_dir"], cmd_next: ["run_dir"],
-                cmd_pending: ["output_dir"], cmd_record: ["output_dir"], cmd_report: ["output_dir"]}  # fmt: skip
+    commands = {cmd_grid: [], cmd_name: ["algo", "env", "seed"], cmd_check: ["run_dir"],
+                cmd_pending: ["output_dir"], cmd_report: ["output_dir"]}  # fmt: skip
     for func, positional in commands.items():  # each subcommand's help is its function's docstring
         doc = inspect.cleandoc(func.__doc__)
         p = sub.add_parser(func.__name__[4:], help=doc.split("\n")[0], description=doc,
@@ -337,6 +317,8 @@ def main():
         if func in (cmd_grid, cmd_name):
             p.add_argument("run_args", nargs="*", metavar="RUN_ARGS", help="the arguments for the runs, after --")
     sub.choices["grid"].add_argument("--tool", default="sweep.sh", help="the launcher, as an error names it")
+    sub.choices["check"].add_argument("--held", action="store_true", help="run_one.sh holds the lock: do not probe it")
+    sub.choices["pending"].add_argument("--record", action="store_true", help="record the grid first")
     report = sub.choices["report"]
     report.prog, report.epilog = "scripts/sweep_status.sh", "The states:" + __doc__.split("Its state:")[1]
     report.add_argument("--all", action="store_true", help="list every run (else at most 20 a state, no completed)")

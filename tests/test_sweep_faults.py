@@ -115,7 +115,7 @@ def test_concurrent_records_keep_every_row(tmp_path):
     procs = []
     for i in range(16):  # 16 sweeps recording their grids into one folder at once
         rows = "".join(f"algo{i}\tcartpole-balance\t{s}\tcartpole-balance__algo{i}__{s}\n" for s in range(1, 51))
-        cmd = [sys.executable, str(SCRIPTS / "sweep_state.py"), "record", str(out)]
+        cmd = [sys.executable, str(SCRIPTS / "sweep_state.py"), "pending", "--record", str(out)]
         p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         p.stdin.write(rows)
         procs.append(p)
