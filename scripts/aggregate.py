@@ -18,7 +18,8 @@ Writes to --out (default RUNS_DIR/analysis):
                             over the DMC tasks every group has run, 95% stratified bootstrap CIs (rliable); Tables 1
                             and 3: return (mean over tasks of the per-task mean +- std), the mean policy steps K
   paper.md                  ours beside the paper's Table 2, for each (task, algorithm) that the runs cover
-  runs.csv, excluded.md     every run folder found (group, env, seed, status, final score, mean K); those left out
+  runs.csv, excluded.md     every run folder found (group, env, seed, status, final score, mean K, the mean-action
+                            evaluation, wall time); those left out
   learning_curves.png       per task: mean return_mean over seeds against env steps, 95% bootstrap band
   aggregate.png             Figure-4-style interval plot of IQM and mean per group
   policy_steps.png          per task: K per iteration (mean over seeds, 95% band) of the groups whose K varies
@@ -730,7 +731,8 @@ def main(argv=None):
         write_text(os.path.join(out, "paper.md"), paper_md)
     run_rows = [{"path": os.path.relpath(r.path, args.runs_dir), "group": r.group, "algo": r.algo, "env": r.env,
                  "seed": r.seed, "status": r.status, "final_score": r.final_score,
-                 "mean_policy_steps": mean_policy_steps(r) if r.ok else None}
+                 "mean_policy_steps": mean_policy_steps(r) if r.ok else None, "eval_score": r.eval_score,
+                 "wall_time_s": r.result.get("wall_time_s")}
                 for r in sorted(runs + excluded, key=lambda r: r.path)]  # fmt: skip
     write_csv(os.path.join(out, "runs.csv"), run_rows, list(run_rows[0]))
     write_text(os.path.join(out, "excluded.md"), excluded_markdown(excluded, args.runs_dir))

@@ -208,6 +208,21 @@ def test_runs_csv_spells_values_as_the_csv_module(tmp_path):
     assert [rows[s]["final_score"] for s in "123"] == ["100.5", "512", "nan"]
     assert rows["3"]["status"] == "no finite final_score (nan)" and rows["3"]["mean_policy_steps"] == ""
     assert rows["2"]["mean_policy_steps"] == "10.0"
+    assert rows["1"]["wall_time_s"] == "1.0" and rows["1"]["eval_score"] == ""  # result.json's, no eval.json
+
+
+def test_runs_csv_has_each_runs_evaluation_and_wall_time(tmp_path):
+    """runs.csv's eval_score is eval.json's return_mean (the saved policy's mean action), its wall_time_s
+    result.json's: a user plans a reproduction from it."""
+    import json
+
+    folder = make_run(tmp_path, "spo", "cheetah-run", 1, 100.5)
+    (folder / "eval.json").write_text(json.dumps({"episodes": 16, "return_mean": 321.25}))
+    result = json.loads((folder / "result.json").read_text())
+    (folder / "result.json").write_text(json.dumps({**result, "wall_time_s": 3600.5}))
+    aggregate_in_process(tmp_path, "--reps", 10, "--no-plots")
+    (row,) = read_csv(tmp_path / "analysis" / "runs.csv")
+    assert (row["eval_score"], row["wall_time_s"], row["final_score"]) == ("321.25", "3600.5", "100.5")
 
 
 def test_read_metrics_of_malformed_files(tmp_path):
