@@ -18,8 +18,8 @@ def arm():
 
 def _interrupt(signum, frame):
     """The first signal disarms both, so that a second (on a SLURM time limit the script gets SIGTERM, then the
-    SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json. Inside deferred() the stop waits
-    for the end of the block. The signal is kept until the run stops: see stop_if_signalled()."""
+    SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json. Under hold() (deferred()) the stop
+    waits for its release. The signal is kept until the run stops: see stop_if_signalled()."""
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, _ignore)
     _SIGNAL["signum"] = signum
@@ -47,15 +47,25 @@ def take():
     return signum
 
 
-@contextlib.contextmanager
-def deferred(stop_at_end=True):
-    """A SIGTERM or SIGINT inside the block stops the run at its end: a metrics.csv row and the snapshot of its
-    iteration (what the checkpoint at the stop saves) change together, so the checkpoint is of the last row.
-    stop_at_end=False (the run folder's setup, outside the training loop's `with`): at the next check instead."""
+def hold():
+    """From now on a SIGTERM or SIGINT is only recorded, until release(): RunLogger holds them from before it arms
+    the handler until its training loop starts, as one raised in its constructor would skip __exit__."""
     _SIGNAL["depth"] += 1
+
+
+def release():
+    """End a hold(); a signal recorded meanwhile is raised at the next stop_if_signalled()."""
+    _SIGNAL["depth"] -= 1
+
+
+@contextlib.contextmanager
+def deferred():
+    """A SIGTERM or SIGINT inside the block stops the run at its end: a metrics.csv row and the snapshot of its
+    iteration (what the checkpoint at the stop saves) change together, so the checkpoint is of the last row."""
+    hold()
     try:
         yield
     finally:
-        _SIGNAL["depth"] -= 1
-    if _SIGNAL["depth"] == 0 and stop_at_end:
+        release()
+    if _SIGNAL["depth"] == 0:
         stop_if_signalled()

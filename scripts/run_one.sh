@@ -40,12 +40,13 @@ exec 9>>"$lock"
 flock -w 10 9 || { echo "busy $name (process $(cat "$lock" 2>/dev/null || echo '?') holds $lock)"; exit 75; }
 echo "$$" >"$lock"  # the holder's pid, which a refused writer names (the run writes its own over it)
 # The script refuses a folder with a run in it unless told to continue it (--resume) or to clear it (--overwrite).
-state="$("$PY" "$HERE/sweep_state.py" check --held "$run_dir")" || true
+state="$("$PY" "$HERE/sweep_state.py" check --held "$run_dir")" || [[ $? -eq 1 ]] || die "cannot read $run_dir"
 mode=() note="" detail="${state#*$'\t'}"
 case "${state%%$'\t'*}" in
     completed) echo "skip $name (already completed)"; exit 0 ;;
     resumable) mode=(--resume) note=" (${detail%%;*})" ;;  # (resumable at iteration I/N)
-    *) [[ -z "$(ls -A "$run_dir" | grep -vxE 'run\.log|\.lock|exit_code(\.tmp)?')" ]] || mode=(--overwrite) ;;
+    failed) [[ -z "$(ls -A "$run_dir" | grep -vxE 'run\.log|\.lock|exit_code(\.tmp)?')" ]] || mode=(--overwrite) ;;
+    *) die "cannot read $run_dir: $state" ;;  # never --overwrite on a state not understood
 esac
 
 # SIGTERM, SIGINT, SIGHUP, SIGUSR1: python gets a SIGTERM (it checkpoints). Trapped before it starts: none is lost.

@@ -29,8 +29,6 @@ require_positive_int --jobs "$JOBS"
 ((BASH_VERSINFO[0] * 100 + BASH_VERSINFO[1] >= 501)) || die "needs bash 5.1 or newer (wait -p), not $BASH_VERSION"
 make_grid
 pending run
-[[ $DRY_RUN -eq 1 ]] && echo "# dry run: $NOTE; $N_TODO to run, $JOBS at a time, in $OUTPUT_DIR" \
-    || echo "sweep: $NOTE; running $N_TODO, $JOBS at a time, in $OUTPUT_DIR"
 
 # A Ctrl-C reaches this script only (a script's background commands ignore SIGINT): stop() passes a SIGTERM on.
 declare -A running=()  # pid -> run name
@@ -41,6 +39,8 @@ stop() {
     kill -TERM "${!running[@]}" 2>/dev/null || true
 }
 trap stop INT TERM HUP
+[[ $DRY_RUN -eq 1 ]] && echo "# dry run: $NOTE; $N_TODO to run, $JOBS at a time, in $OUTPUT_DIR" \
+    || echo "sweep: $NOTE; running $N_TODO, $JOBS at a time, in $OUTPUT_DIR"
 # reap: wait for a run_one.sh to end, count it, print a line (and FAILED for one killed: it could not say so)
 reap() {
     local pid="" status=0 name
@@ -59,13 +59,13 @@ reap() {
 }
 while IFS=$'\t' read -r algo env seed name; do
     cmd=("$HERE/run_one.sh" "$algo" "$env" "$seed" "$OUTPUT_DIR" ${EXTRA[@]+"${EXTRA[@]}"})
-    [[ $DRY_RUN -eq 0 ]] || { quoted "${cmd[@]}"; continue; }
+    [[ $DRY_RUN -eq 0 ]] || { [[ $interrupted -eq 0 ]] || break; quoted "${cmd[@]}"; continue; }
     while [[ ${#running[@]} -ge $JOBS ]]; do reap; done
     [[ $interrupted -eq 0 ]] || break
     "${cmd[@]}" </dev/null &
     running[$!]="$name" started=$((started + 1))
 done <<<"$TODO"
-[[ $DRY_RUN -eq 0 ]] || exit 0
+[[ $DRY_RUN -eq 0 ]] || exit $((interrupted ? 130 : 0))
 while [[ ${#running[@]} -gt 0 ]]; do reap; done
 trap - INT TERM HUP
 

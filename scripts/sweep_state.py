@@ -174,9 +174,9 @@ def last_error_line(log_path):
 def stop_reason(run_dir, result, problem):
     """Why an attempt that is not running did not complete."""
     try:
-        with open(os.path.join(run_dir, "exit_code")) as f:
+        with open(os.path.join(run_dir, "exit_code"), errors="replace") as f:
             code = f.read().strip()
-    except FileNotFoundError:
+    except OSError:  # none, or unreadable: as if the attempt had been killed before writing it
         code = None
     if code and code.isdigit() and 128 < int(code) < 128 + 65 and code != "130":  # killed by signal N: 128 + N
         number = int(code) - 128  # (python could not write result.json: any there is an earlier attempt's)

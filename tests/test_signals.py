@@ -119,3 +119,35 @@ def test_a_signal_while_the_run_folder_is_set_up_still_writes_result_json(tmp_pa
     result = read_json(tmp_path / "r" / "result.json")
     assert result["completed"] is False and result["iterations"] == 0, result
     assert result["error"] == f"interrupted at iteration 0 ({signal.Signals(sig).name})", result
+
+
+def test_a_signal_then_a_failed_setup_leaves_no_stop_behind(tmp_path, monkeypatch):
+    """A signal recorded while the run folder is set up, then an error in the setup (a bad checkpoint, say): the
+    error leaves RunLogger(), and the signal with it: the next RunLogger in the process (pytest's, a notebook's)
+    runs to its end instead of stopping at once."""
+    import common.run
+    import ppo_baseline
+    from common import signals
+
+    def write_config_hit_by_a_signal_then_failing(*a, **kw):
+        signal.raise_signal(signal.SIGTERM)
+        raise ValueError("no such checkpoint")
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        with monkeypatch.context() as m:
+            m.setattr(common.run, "write_config", write_config_hit_by_a_signal_then_failing)
+            args = ppo_baseline.Args(env_id="cartpole-balance", output_dir=str(tmp_path), run_name="a", quiet=True)
+            with pytest.raises(ValueError, match="no such checkpoint"):
+                common.RunLogger(args, ppo_baseline.__file__)
+        assert signals._SIGNAL == {"depth": 0, "signum": None}
+        args = ppo_baseline.Args(env_id="cartpole-balance", output_dir=str(tmp_path), run_name="b", quiet=True)
+        with common.RunLogger(args, ppo_baseline.__file__) as run:
+            for iteration in run.iterations(2):
+                run.log({"iteration": iteration, "global_step": 2000 * iteration, "return_mean": 1.0,
+                         "policy_steps": 3, "kl_traj": 0.5, "sps": 1000.0})  # fmt: skip
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+        signals.take()
+    assert read_json(tmp_path / "b" / "result.json")["completed"] is True

@@ -219,6 +219,19 @@ def test_dry_run_lists_the_runs_not_completed_and_runs_nothing(tmp_path):
     assert len(lines) == 26 and ["dog-walk", "10"] in lines and ["walker-walk", "11"] in lines
 
 
+def test_ctrl_c_stops_a_dry_run(tmp_path):
+    """A dry run over a large grid, Ctrl-C'd as it prints: it stops and exits 130 (before the fix it printed
+    every line and exited 0: the dry run went on past the trap)."""
+    cmd = [str(SCRIPTS / "sweep.sh"), "--algos", "ppo_trajkl ppo_baseline", "--envs", "paper", "--seeds", "1-1000",
+           "--output-dir", str(tmp_path / "sweep"), "--dry-run"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
+    assert proc.stdout.readline().startswith("# dry run: 26000 runs")
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert stdout.count("run_one.sh") < 26000 and "interrupted" in stderr
+
+
 def test_slurm_dry_run_prints_one_array_over_the_runs_left(tmp_path):
     out = tmp_path / "sweep"
     fake_run(out, "cartpole-balance__ppo_baseline__2", result={"completed": True})

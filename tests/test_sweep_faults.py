@@ -294,6 +294,22 @@ def test_an_interrupted_run_is_resumed_and_a_broken_one_overwritten(repo, tmp_pa
     assert (run_dir / "run.log").read_text().count(" --overwrite") == 1 and not (run_dir / "model.pt").exists()
 
 
+def test_run_one_never_overwrites_a_folder_whose_state_it_cannot_read(repo, tmp_path):
+    """If the state check fails (here: sweep_state.py's check crashes), run_one.sh stops with exit 2 and starts
+    nothing: read as "not completed", the failed check would pass --overwrite and delete a resumable checkpoint."""
+    run_dir = tmp_path / "sweep" / "cartpole-balance__fake_algo__1"
+    run_dir.mkdir(parents=True)
+    (run_dir / "checkpoint.pt").write_bytes(b"the only copy")
+    source = (repo / "scripts" / "sweep_state.py").read_text()
+    check = "    state, detail = run_state(a.run_dir, locked=False if a.held else None)\n"
+    broken = source.replace(check, "    raise MemoryError\n" + check, 1)
+    assert broken != source
+    (repo / "scripts" / "sweep_state.py").write_text(broken)
+    proc = run(repo, "run_one.sh", "fake_algo", "cartpole-balance", 1, tmp_path / "sweep", check=2)
+    assert f"cannot read {run_dir}" in proc.stderr, proc.stderr
+    assert (run_dir / "checkpoint.pt").read_bytes() == b"the only copy" and not (run_dir / "config.json").exists()
+
+
 def test_a_sweep_resumes_runs_killed_mid_way(repo, tmp_path):
     """Issue 11's sweep test: runs killed mid-way (SIGKILL, so no result.json) and re-run continue from their
     checkpoints: the iterations run in total are the budget, plus at most those after the last checkpoint."""
