@@ -5,15 +5,17 @@
 # CODE is a frozen checkout (git worktree add --detach ../grid-code COMMIT), so that the runs do not see the
 # working tree change. Every run: the script's defaults plus the fast path (--bf16 --compile; trpo, whose
 # Fisher-vector products differentiate twice, --bf16 only), the final policy saved and evaluated for 16 episodes
-# of the mean action. Re-running it continues where it stopped.
+# of the mean action; a line ending in `fp32` runs without the fast path, into OUTPUT_DIR_fp32/. Re-running it
+# continues where it stopped.
 set -euo pipefail
-if [[ "${1:-}" == --one ]]; then  # one run: --one CODE OUTPUT_DIR ALGO ENV SEED
+if [[ "${1:-}" == --one ]]; then  # one run: --one CODE OUTPUT_DIR ALGO ENV SEED [fp32]
     code="$2" out="$3" algo="$4" env="$5" seed="$6"
     fast=(--bf16 --compile); [[ "$algo" == trpo ]] && fast=(--bf16)
+    [[ "${7:-}" != fp32 ]] || { fast=() out="${out}_fp32"; }  # the reference path, in a sibling folder
     bash "$code/scripts/run_one.sh" "$algo" "$env" "$seed" "$out" "${fast[@]}" --save-model --eval-episodes 16 || true
     exit 0
 fi
-[[ $# -ge 2 ]] || { sed -n 2,8p "$0" >&2; exit 2; }
+[[ $# -ge 2 ]] || { sed -n 2,9p "$0" >&2; exit 2; }
 code="$(cd "$1" && pwd)" jobs="${3:-2}"
 mkdir -p "$2"; out="$(cd "$2" && pwd)"
 grep -v '^#' "$(dirname "$0")/queue.txt" | grep . | xargs -P "$jobs" -L 1 bash "$0" --one "$code" "$out"
