@@ -60,25 +60,9 @@ class RunLogger:
         self.run_name, self.dir = make_run_folder(args)
         self.lock = lock_run_folder(self.dir)  # before anything is written or cleared; held until close()
         remove_stale_temporaries(self.dir)  # a killed writer's: no other writer is in the folder now
-        # A SIGTERM or SIGINT from here on stops the run with result.json: one during the setup at the start of the
-        # training loop, inside its `with` (raised in here, it would skip __exit__).
-        signals.hold()
-        self.held = True
+        signals.take()  # one left by an earlier RunLogger of this process whose setup failed: not this run's
+        signals.hold()  # a signal in the setup stops the run at its first iteration, inside the training loop's `with`
         signals.arm()
-        try:
-            self._set_up(args, script_file, envs, extra_config)
-        except BaseException:
-            self.release_signals()
-            signals.take()  # the run never started: nothing to stop
-            raise
-
-    def release_signals(self):
-        if self.held:
-            self.held = False
-            signals.release()
-
-    def _set_up(self, args, script_file, envs, extra_config):
-        """--overwrite or --resume, config.json, the metric writers, the progress line."""
         self.checkpoint_path = os.path.join(self.dir, "checkpoint.pt")
         if args.overwrite:
             clear_outputs(self.dir)
@@ -121,7 +105,7 @@ class RunLogger:
     def iterations(self, num_iterations):
         """1, 2, ..., num_iterations, remembered for error messages; with --total-timesteps, until the first
         logged batch that reaches it instead."""
-        self.release_signals()
+        signals.hold(False)
         while (self.env_steps < self.total) if self.by_steps else (self.iteration < num_iterations):
             signals.stop_if_signalled()  # one received while the run was set up (or lost: stop_if_signalled)
             self.iteration += 1
@@ -198,7 +182,7 @@ class RunLogger:
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        self.release_signals()  # a block without iterations()
+        signals.hold(False)  # a block without iterations()
         signum = signals.take()  # acted on here: nothing below raises it again
         if exc_type is None and signum is not None:  # its raise was lost after the last check: stop as it would have
             exc_type, exc = KeyboardInterrupt, KeyboardInterrupt(signal.Signals(signum).name)

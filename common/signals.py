@@ -4,7 +4,7 @@ incomplete (common.run.RunLogger.__exit__) and its checkpoint is of the last log
 import contextlib
 import signal
 
-_SIGNAL = {"depth": 0, "signum": None}  # deferred()'s nesting depth; the signal received, until acted on
+_SIGNAL = {"depth": 0, "signum": None, "held": False}  # holds open; the signal received, until acted on; hold()'s
 
 
 def arm():
@@ -18,8 +18,8 @@ def arm():
 
 def _interrupt(signum, frame):
     """The first signal disarms both, so that a second (on a SLURM time limit the script gets SIGTERM, then the
-    SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json. Under hold() (deferred()) the stop
-    waits for its release. The signal is kept until the run stops: see stop_if_signalled()."""
+    SIGINT that run_one.sh forwards) cannot interrupt the writing of result.json. Under hold() or deferred() the stop
+    waits for their end. The signal is kept until the run stops: see stop_if_signalled()."""
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, _ignore)
     _SIGNAL["signum"] = signum
@@ -36,7 +36,7 @@ def stop_if_signalled():
     C code that calls back into Python and then clears the error drops it. Indexing a NumPy string array dropped
     about half of those that came during it (numpy 2.4), and dm_control does that in every cartpole observation.
     The disarmed handler would not fire again and the run would go on to its end, so the signal is checked again
-    at the end of every deferred() block (each iteration's log()) and when the run exits."""
+    at each iteration's start and log() (the end of its deferred() block), and when the run exits."""
     if _SIGNAL["signum"] is not None:
         raise KeyboardInterrupt(signal.Signals(_SIGNAL["signum"]).name)
 
@@ -47,25 +47,22 @@ def take():
     return signum
 
 
-def hold():
-    """From now on a SIGTERM or SIGINT is only recorded, until release(): RunLogger holds them from before it arms
-    the handler until its training loop starts, as one raised in its constructor would skip __exit__."""
-    _SIGNAL["depth"] += 1
-
-
-def release():
-    """End a hold(); a signal recorded meanwhile is raised at the next stop_if_signalled()."""
-    _SIGNAL["depth"] -= 1
+def hold(on=True):
+    """hold(): from now on a SIGTERM or SIGINT is only recorded, until hold(False) (each idempotent). RunLogger holds
+    them from before it arms the handler until its training loop: raised in its constructor, one would skip __exit__
+    and the run would end without result.json."""
+    if _SIGNAL["held"] != on:
+        _SIGNAL["held"], _SIGNAL["depth"] = on, _SIGNAL["depth"] + (1 if on else -1)
 
 
 @contextlib.contextmanager
 def deferred():
     """A SIGTERM or SIGINT inside the block stops the run at its end: a metrics.csv row and the snapshot of its
     iteration (what the checkpoint at the stop saves) change together, so the checkpoint is of the last row."""
-    hold()
+    _SIGNAL["depth"] += 1
     try:
         yield
     finally:
-        release()
+        _SIGNAL["depth"] -= 1
     if _SIGNAL["depth"] == 0:
         stop_if_signalled()

@@ -123,8 +123,8 @@ def test_a_signal_while_the_run_folder_is_set_up_still_writes_result_json(tmp_pa
 
 def test_a_signal_then_a_failed_setup_leaves_no_stop_behind(tmp_path, monkeypatch):
     """A signal recorded while the run folder is set up, then an error in the setup (a bad checkpoint, say): the
-    error leaves RunLogger(), and the signal with it: the next RunLogger in the process (pytest's, a notebook's)
-    runs to its end instead of stopping at once."""
+    error leaves RunLogger(); the next RunLogger in the process (pytest's, a notebook's) runs to its end instead of
+    stopping at once on the earlier run's signal."""
     import common.run
     import ppo_baseline
     from common import signals
@@ -140,7 +140,6 @@ def test_a_signal_then_a_failed_setup_leaves_no_stop_behind(tmp_path, monkeypatc
             args = ppo_baseline.Args(env_id="cartpole-balance", output_dir=str(tmp_path), run_name="a", quiet=True)
             with pytest.raises(ValueError, match="no such checkpoint"):
                 common.RunLogger(args, ppo_baseline.__file__)
-        assert signals._SIGNAL == {"depth": 0, "signum": None}
         args = ppo_baseline.Args(env_id="cartpole-balance", output_dir=str(tmp_path), run_name="b", quiet=True)
         with common.RunLogger(args, ppo_baseline.__file__) as run:
             for iteration in run.iterations(2):
