@@ -4,7 +4,7 @@ incomplete (common.run.RunLogger.__exit__) and its checkpoint is of the last log
 import contextlib
 import signal
 
-_SIGNAL = {"depth": 0, "signum": None, "held": False}  # holds open; the signal received, until acted on; hold()'s
+_SIGNAL = {"depth": 0, "signum": None, "held": False}  # open holds; the signal, until acted on; hold() on
 
 
 def arm():
