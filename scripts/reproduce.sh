@@ -8,8 +8,8 @@ entry() { sed -n "/^\[$1\]\$/,/^\[/{/^\[/d;/^\$/d;p}" "$DATA"; }  # the lines of
 
 usage() {
     cat <<EOF
-usage: scripts/reproduce.sh EXPERIMENT [--PARAM V,V,...] [--algos "A B"] [--envs "E F"] [--seeds S] [--iterations I]
-           [--output-dir DIR] [--jobs N | --slurm [--slurm-args "..."]] [--dry-run] [--no-analysis] [-- RUN ARGS...]
+usage: scripts/reproduce.sh EXPERIMENT [--PARAM V,V,...] [--algos "A B"] [--envs "E F"] [--seeds S]
+           [--output-dir DIR] [--slurm] [--dry-run] [LAUNCHER OPTIONS...] [-- RUN ARGS...]
 
 Runs an experiment of the paper as scripts/experiments.txt lists it: for each combination of its values, a sweep
 of ALGOS x ENVS x SEEDS (scripts/sweep.sh, or scripts/sweep_slurm.sh with --slurm) into a folder of its own below
@@ -23,16 +23,14 @@ EOF
     done
     cat <<EOF
 
-  --iterations I      shrink the budget: I iterations (batches of --num-envs episodes) per run instead of the
-                      scripts' 400; use a new --output-dir with it (a completed run is skipped whatever its budget)
-  --jobs N            local sweeps: runs at a time (default: the number of cores)
   --slurm             submit SLURM job arrays instead; the analysis is then printed, to run once the jobs are done
-  --slurm-args "..."  options for sweep_slurm.sh, e.g. "--time 12:00:00 --mem 4G --max-concurrent 200"
+  --OPTION VALUE      any other option is the launcher's: sweep.sh's (--jobs 4), or with --slurm sweep_slurm.sh's
+                      and sbatch's (--time 12:00:00 --mem 4G --max-concurrent 200)
   --dry-run           print the launchers' commands and every run they would start; run nothing
-  --no-analysis       run the sweeps only
   -h, --help          this text (EXPERIMENT --help: that experiment's only)
   -- ARGS...          passed to every run after the experiment's own, so they override them (e.g. --num-envs 4),
-                      but for a flag that the experiment's grid sets
+                      but for a flag that the experiment's grid sets; -- --num-iterations I shrinks the budget
+                      (use a new --output-dir with it: a completed run is skipped whatever its budget)
 
 Exit status: 0 when every run completed, 1 when one failed (the tables leave it out and say so), 2 on bad
 arguments, 130 when interrupted.
@@ -44,10 +42,9 @@ EXPERIMENT=""  # not from the environment: usage lists every experiment until on
 [[ -n "${1:-}" && " $NAMES" == *" $1 "* ]] || die "the first argument names the experiment, one of: ${NAMES% } (see --help)"
 EXPERIMENT="$1"
 shift
-ALGOS=ppo_trajkl ENVS=paper SEEDS=10 OUTPUT_DIR="runs/$EXPERIMENT" ITERATIONS="" JOBS="" SLURM=0 SLURM_ARGS=""
-NO_ANALYSIS=0 SWEEPS=() ANALYSIS="" PARAMS=()
-declare -A VALUES=() TYPES=()
-FLAGS+=([--iterations]=ITERATIONS [--jobs]=JOBS [--slurm]=SLURM=1 [--slurm-args]=SLURM_ARGS [--no-analysis]=NO_ANALYSIS=1)
+ALGOS=ppo_trajkl ENVS=paper SEEDS=10 OUTPUT_DIR="runs/$EXPERIMENT" SLURM=0 PASS_ON=()
+SWEEPS=() ANALYSIS="" PARAMS=(); declare -A VALUES=() TYPES=()
+FLAGS+=([--slurm]=SLURM=1)
 while read -r key rest; do
     case "$key" in
         \#*) ;;
@@ -59,10 +56,6 @@ while read -r key rest; do
 done < <(entry "$EXPERIMENT")
 parse_flags "$@"
 
-[[ -z "$ITERATIONS" ]] || require_positive_int --iterations "$ITERATIONS"
-[[ -z "$JOBS" ]] || require_positive_int --jobs "$JOBS"
-[[ $SLURM -eq 0 || -z "$JOBS" ]] || die "--jobs is for local sweeps; with --slurm use --slurm-args \"--max-concurrent K\""
-[[ $SLURM -eq 1 || -z "$SLURM_ARGS" ]] || die "--slurm-args needs --slurm"
 for p in ${PARAMS[@]+"${PARAMS[@]}"}; do
     VALUES[$p]="${VALUES[$p]//,/ }"
     [[ -n "${VALUES[$p]// /}" ]] || die "--$p is empty"
@@ -86,16 +79,14 @@ expand() {
     for v in ${VALUES[$p]}; do expand "${1//\{$p\}/$v}"; done
 }
 mapfile -t sweeps < <(for s in "${SWEEPS[@]}"; do expand "$s"; done)
-# shellcheck disable=SC2206  # --slurm-args is split into words on purpose
-if [[ $SLURM -eq 1 ]]; then launcher=("$HERE/sweep_slurm.sh" $SLURM_ARGS); else launcher=("$HERE/sweep.sh" ${JOBS:+--jobs "$JOBS"}); fi
+launcher=("$HERE/$([[ $SLURM -eq 1 ]] && echo sweep_slurm.sh || echo sweep.sh)" ${PASS_ON[@]+"${PASS_ON[@]}"})
 [[ $DRY_RUN -eq 0 ]] || launcher+=(--dry-run)
-budget=() && [[ -z "$ITERATIONS" ]] || budget=(--num-iterations "$ITERATIONS")
 failed=0
 for i in "${!sweeps[@]}"; do
     read -r sub args <<<"${sweeps[$i]}"
     # shellcheck disable=SC2206  # the experiment's arguments are plain words
     cmd=("${launcher[@]}" --algos "$ALGOS" --envs "$ENVS" --seeds "$SEEDS" --output-dir "$OUTPUT_DIR/$sub"
-        -- $args ${budget[@]+"${budget[@]}"} ${EXTRA[@]+"${EXTRA[@]}"})
+        -- $args ${EXTRA[@]+"${EXTRA[@]}"})
     echo "## sweep $((i + 1)) of ${#sweeps[@]}: $n_runs runs: $(quoted "${cmd[@]}")"
     status=0 && "${cmd[@]}" || status=$?
     [[ $status -eq 0 || $status -eq 1 ]] || { echo "reproduce.sh: the launcher exited $status" >&2; exit "$status"; }
@@ -112,7 +103,6 @@ if [[ $DRY_RUN -eq 1 || $SLURM -eq 1 ]]; then
     exit 0
 fi
 echo "# done: $what, $failed sweep(s) with failed runs"
-[[ $NO_ANALYSIS -eq 0 ]] || { echo "# analysis (not run): $(quoted "${analysis[@]}")"; exit $((failed > 0)); }
 echo "## analysis: $(quoted "${analysis[@]}")"
 "${analysis[@]}"
 [[ $failed -eq 0 ]]

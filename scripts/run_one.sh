@@ -9,16 +9,16 @@ usage: scripts/run_one.sh ALGO ENV SEED OUTPUT_DIR [EXTRA ARGS...]
 
 Runs python ALGO.py --env-id ENV --seed SEED --output-dir OUTPUT_DIR --run-name ENV__ALGO__SEED --threads 1
 EXTRA ARGS (python: \$PYTHON, else \`python\`; OMP_NUM_THREADS=1), its output appended to the run folder's run.log,
-holding the folder's .lock (handed down to the run). Skips a completed run, resumes an unfinished one from its
-checkpoint (--resume), redoes one without (--overwrite). SIGTERM, SIGINT and SIGHUP stop the run as Ctrl-C would (it
-checkpoints); SIGUSR1, SLURM's warning of the time limit, also requeues the SLURM job to resume it. EXTRA ARGS
-override the defaults, not the flags it sets (--seed, --env-id, --output-dir, --run-name, --resume, --overwrite).
+holding the folder's .lock. Skips a completed run, resumes an unfinished one from its checkpoint (--resume),
+redoes one without (--overwrite). SIGTERM, SIGINT and SIGHUP stop the run as Ctrl-C would (it checkpoints);
+SIGUSR1, SLURM's warning of the time limit, also requeues the SLURM job if the run got further than the
+checkpoint it started from. EXTRA ARGS may not set what it sets (--seed, --env-id, --output-dir, --run-name,
+--resume, --overwrite).
 
   -h, --help   this text
 
-Prints "start NAME" and, at the end, "done", "FAILED", "skip" or "busy NAME ..."; the exit status also goes to
-exit_code in the run folder. Exit status: 0 completed or skipped, 1 failed, 2 bad arguments, 75 another process
-holds the run folder.
+Prints "start NAME", then "done", "FAILED", "skip" or "busy NAME ...". Exit status: 0 completed or skipped, 1
+failed, 2 bad arguments, 75 another process holds the run folder; python's own goes to OUTPUT_DIR/NAME/exit_code.
 EOF
 }
 
@@ -42,6 +42,8 @@ echo "$$" >"$lock"  # the holder's pid, which a refused writer names (the run wr
 # The script refuses a folder with a run in it unless told to continue it (--resume) or to clear it (--overwrite).
 state="$("$PY" "$HERE/sweep_state.py" check --held "$run_dir")" || [[ $? -eq 1 ]] || die "cannot read $run_dir"
 mode=() note="" detail="${state#*$'\t'}"
+checkpointed() { [[ "$1" =~ ^resumable.resumable\ at\ iteration\ ([0-9]+)/ ]] && echo "${BASH_REMATCH[1]}" || echo 0; }
+from="$(checkpointed "$state")"  # the iteration this attempt starts from
 case "${state%%$'\t'*}" in
     completed) echo "skip $name (already completed)"; exit 0 ;;
     resumable) mode=(--resume) note=" (${detail%%;*})" ;;  # (resumable at iteration I/N)
@@ -84,11 +86,13 @@ if state="$("$PY" "$HERE/sweep_state.py" check "$run_dir")"; then
 fi
 detail="${state#*$'\t'}"
 echo "FAILED $name (exit $status after $((SECONDS - start)) s): ${detail#"exit $status: "} (log: $log)"
-# After SLURM's warning (sweep_slurm.sh), the job's next allocation resumes the run, if there is a checkpoint.
-if [[ $requeue -eq 1 && -n "${SLURM_JOB_ID:-}" && -f "$run_dir/checkpoint.pt" ]]; then
-    echo "sweep_slurm: time limit near: $name checkpointed; requeueing job $SLURM_JOB_ID"
+# After SLURM's warning (sweep_slurm.sh), the job's next allocation resumes the run, if this one got further: a
+# time limit too short for an iteration would otherwise requeue it forever.
+if [[ $requeue -eq 1 && -n "${SLURM_JOB_ID:-}" && $(checkpointed "$state") -gt $from ]]; then
+    echo "sweep_slurm: time limit near: $name checkpointed (${detail%%;*}); requeueing job $SLURM_JOB_ID"
     scontrol requeue "$SLURM_JOB_ID"  # this array task's own job id
-elif [[ $requeue -eq 1 ]]; then
-    echo "sweep_slurm: time limit near and $name has no checkpoint yet: not requeued (raise --time)" >&2
+elif [[ $requeue -eq 1 && -n "${SLURM_JOB_ID:-}" ]]; then  # in SLURM's output and in the run's log
+    echo "sweep_slurm: time limit near and $name got no further than iteration $from: not requeued (raise --time)" \
+        | tee -a "$log" >&2
 fi
 exit 1

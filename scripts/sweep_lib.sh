@@ -20,18 +20,25 @@ quoted() { local out="" w; for w in "$@"; do out+=" $(printf '%q' "$w")"; done; 
 require_positive_int() { [[ "$2" =~ ^[1-9][0-9]*$ ]] || die "$1 must be a positive integer, got '$2'"; }
 
 # parse_flags "$@": sets the variable of each flag in FLAGS (--flag VALUE or --flag=VALUE); `--` takes the rest as
-# EXTRA. A value may not look like a flag (a forgotten value is an error), but that of an --*-args flag.
+# EXTRA. A value may not look like a flag (a forgotten value is an error). Another --flag is an error, or, in a tool
+# that declares the array PASS_ON, one for the tool it calls (sbatch, a launcher), kept as --flag[=VALUE].
+unset PASS_ON  # (not from the environment)
 parse_flags() {
+    local var
     while [[ $# -gt 0 ]]; do
         case "$1" in
             -h|--help) usage; exit 0 ;;
             --) shift; EXTRA=("$@"); return ;;
-            --*=*) set -- "${1%%=*}" "${1#*=}" "${@:2}" ;;
         esac
-        local var="${FLAGS[$1]:-}"
+        var="${FLAGS[${1%%=*}]:-}"
+        if [[ -z "$var" && "$1" == --?* ]] && declare -p PASS_ON &>/dev/null; then  # --nice=-5 and --nice -5 too
+            [[ "$1" == *=* || $# -lt 2 || "$2" == --* ]] || { PASS_ON+=("$1=$2"); shift 2; continue; }
+            PASS_ON+=("$1"); shift; continue
+        fi
+        [[ "$1" != --*=* ]] || set -- "${1%%=*}" "${1#*=}" "${@:2}"
         [[ -n "$var" ]] || die "unknown flag '$1' (see --help; arguments for the runs go after --)"
         if [[ "$var" == *=* ]]; then printf -v "${var%=*}" %s "${var#*=}"; shift; continue; fi
-        [[ $# -ge 2 && -n "$2" && ("$2" != --* || "$1" == *-args) ]] || die "$1 needs a value"
+        [[ $# -ge 2 && -n "$2" && "$2" != --* ]] || die "$1 needs a value"
         printf -v "$var" %s "$2"
         shift 2
     done

@@ -20,6 +20,7 @@ import inspect
 import json
 import os
 import re
+import shutil
 import signal
 import sys
 
@@ -127,16 +128,15 @@ def format_grid(rows):
 def check_run_args(tool, args):
     """Exit 2 naming each argument for the runs that the sweep sets itself, in any spelling tyro accepts (--env-id,
     --env_id, --env-id=X): passed on, it would silently override the sweep's own value."""
-    mode = "nothing: it passes --resume when the run has a checkpoint, --overwrite to redo an unfinished run"
-    use = {"--seed": ("the SEED argument", "--seeds"), "--env-id": ("the ENV argument", "--envs"),
-           "--output-dir": ("the OUTPUT_DIR argument", "--output-dir (before --)"),
-           "--run-name": ("nothing: run names are {env}__{algo}__{seed} (one output folder per variant)",) * 2,
-           **{f: (mode, mode) for f in ("--resume", "--overwrite", "--no-resume", "--no-overwrite")}}  # fmt: skip
-    refused = [(arg, arg.split("=", 1)[0].replace("_", "-")) for arg in args if arg.startswith("--")]
-    refused = [(arg, flag) for arg, flag in refused if flag in use]
+    own, mode = tool == "run_one.sh", "nothing: it passes --resume on a checkpoint, --overwrite to redo a failed run"
+    use = {"--seed": "the SEED argument" if own else "--seeds", "--env-id": "the ENV argument" if own else "--envs",
+           "--output-dir": "the OUTPUT_DIR argument" if own else "--output-dir (before --)",
+           "--run-name": "nothing: run names are {env}__{algo}__{seed} (one output folder per variant)",
+           **dict.fromkeys(("--resume", "--overwrite", "--no-resume", "--no-overwrite"), mode)}  # fmt: skip
+    refused = [(a, f) for a in args if a.startswith("--") and (f := a.split("=")[0].replace("_", "-")) in use]
     for arg, flag in refused:
-        why = f"{tool} sets {flag} itself; use {use[flag][tool != 'run_one.sh']}"
-        print(f"error: {arg!r} in the arguments for the runs: {why}", file=sys.stderr)
+        print(f"error: {arg!r} in the arguments for the runs: {tool} sets {flag} itself; use {use[flag]}",
+              file=sys.stderr)  # fmt: skip
     if refused:
         raise SystemExit(2)
 
@@ -179,19 +179,15 @@ def stop_reason(run_dir, result, problem):
     except OSError:  # none, or unreadable: as if the attempt had been killed before writing it
         code = None
     if code and code.isdigit() and 128 < int(code) < 128 + 65 and code != "130":  # killed by signal N: 128 + N
-        number = int(code) - 128  # (python could not write result.json: any there is an earlier attempt's)
-        name = next((s.name for s in signal.Signals if s == number), f"signal {number}")
-        return f"killed ({name}; out of memory?)" if number == signal.SIGKILL else f"killed ({name})"
+        name = next((s.name for s in signal.Signals if s == int(code) - 128), f"signal {int(code) - 128}")
+        return f"killed ({name}{'; out of memory?' if name == 'SIGKILL' else ''})"  # any result.json is older
     if problem or result is not None:
         return problem or str(result.get("error") or "result.json says completed: false")
     if config_problem := read_json_object(os.path.join(run_dir, "config.json"))[1]:
         return config_problem
     log = last_error_line(os.path.join(run_dir, "run.log"))
-    if code is None:
-        return f"killed: no result.json and no exit status ({log})"
-    if code in ("0", "130"):
-        return "exited 0 without writing result.json" if code == "0" else "killed (SIGINT)"
-    return f"exit {code}: {log}"
+    return {None: f"killed: no result.json and no exit status ({log})", "130": "killed (SIGINT)",
+            "0": "exited 0 without writing result.json"}.get(code, f"exit {code}: {log}")  # fmt: skip
 
 
 def run_state(run_dir, locked=None):
@@ -260,15 +256,13 @@ def cmd_pending(a):
 
 def cmd_report(a):
     """The state of every run of a sweep (sweep.sh's, sweep_slurm.sh's or reproduce.sh's), from its run folders.
-    The grid: that of --algos, --envs and --seeds, else the one the launchers recorded in OUTPUT_DIR/sweep_runs.tsv.
+    The grid: the one the launchers recorded in OUTPUT_DIR/sweep_runs.tsv, else the run folders found.
     Re-running the launcher runs what is not completed. Exit status: 0 all completed, 1 if not, 2 on bad arguments."""
     if not os.path.isdir(a.output_dir):
         fail(f"no such folder: {a.output_dir}")
     recorded, source = os.path.join(a.output_dir, GRID_FILE), "the sweep's grid"
     if a.grid:
         rows = read_grid(sys.stdin)
-    elif a.algos or a.envs or a.seeds:
-        rows = grid(a.algos or "", a.envs or "", a.seeds or "")
     elif os.path.exists(recorded):
         with open(recorded) as f:
             fcntl.flock(f, fcntl.LOCK_SH)  # not while a launcher adds to it
@@ -298,11 +292,63 @@ def cmd_report(a):
     raise SystemExit(0 if len(by_state["completed"]) == len(rows) else 1)
 
 
+def cmd_collect(a):
+    """copy the small files of a sweep's run folders into a results folder that can be committed, then its tables
+
+    Copies config.json, result.json, metrics.csv and eval.json of every run folder below RUNS_DIR (a folder holding
+    config.json) to RESULTS_DIR/runs/<run folder name>/: no checkpoints, event files or logs. A run not completed is
+    copied as it stands (aggregate.py leaves it out and says so), or with --in-progress to DIR/<run folder name>/.
+    Re-running it refreshes the copies. Then makes the tables and figures from the copies alone: scripts/aggregate.py
+    RESULTS_DIR/runs --out RESULTS_DIR/analysis (pip install -e ".[analysis]"), whose exit status it returns (none
+    while no copy is of a completed run: exit 0)."""
+    src, copies = os.path.realpath(a.runs_dir), os.path.realpath(os.path.join(a.results_dir, "runs"))
+    wip = os.path.realpath(a.in_progress) if a.in_progress else None
+    if a.in_progress == "" or not os.path.isdir(src):
+        fail("--in-progress needs a folder" if a.in_progress == "" else f"RUNS_DIR {a.runs_dir!r} is not a folder")
+    if any(src == out or src.startswith(out + os.sep) for out in (copies, wip) if out):
+        fail(f"RUNS_DIR {a.runs_dir!r} is where the copies go: collect from the sweep's own folder")
+    runs = []
+    for folder, subfolders, files in os.walk(src):  # not into the copies, nor into tables
+        subfolders[:] = [f for f in subfolders if f != "analysis" and os.path.join(folder, f) not in (copies, wip)]
+        runs += [folder] if "config.json" in files else []
+    names = [os.path.basename(run) for run in runs]
+    if not runs:
+        fail(f"no run folder (a folder holding config.json) in {a.runs_dir}")
+    if twins := sorted({n for n in names if names.count(n) > 1}):
+        fail(f"run folders of the same name below {a.runs_dir} would overwrite each other's copies: {', '.join(twins)}"
+             " (collect each sub-folder into a results folder of its own)")  # fmt: skip
+    small, done = ["config.json", "result.json", "metrics.csv", "eval.json"], 0
+    carry = ["checkpoint.pt", "checkpoint.json", "run.log"]
+    for run, name in sorted(zip(runs, names)):
+        completed, dest, files = run_state(run)[0] == "completed", os.path.join(copies, name), small
+        if wip and not completed:  # nothing unfinished among the results
+            shutil.rmtree(dest, ignore_errors=True)
+            dest, files = os.path.join(wip, name), small + carry
+        elif wip:
+            shutil.rmtree(os.path.join(wip, name), ignore_errors=True)
+        os.makedirs(dest, exist_ok=True)
+        for f in small + carry:
+            if f in files and os.path.isfile(os.path.join(run, f)):
+                shutil.copy2(os.path.join(run, f), os.path.join(dest, f))
+            elif os.path.isfile(os.path.join(dest, f)):
+                os.remove(os.path.join(dest, f))
+        done += completed
+    carried = f", {len(runs) - done} unfinished to {a.in_progress}" if wip else ""
+    print(f"copied {len(runs)} run folder(s) from {a.runs_dir} ({done} completed{carried})", flush=True)
+    copied = os.listdir(copies) if os.path.isdir(copies) else []  # all may have gone to --in-progress
+    if not any(run_state(os.path.join(copies, n))[0] == "completed" for n in copied):
+        print(f"no run in {copies} is completed yet: no tables made")
+        return
+    os.execv(sys.executable, [sys.executable, os.path.join(ROOT, "scripts", "aggregate.py"), copies, "--out",
+                              os.path.join(a.results_dir, "analysis")])  # fmt: skip
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     commands = {cmd_grid: [], cmd_name: ["algo", "env", "seed"], cmd_check: ["run_dir"],
-                cmd_pending: ["output_dir"], cmd_report: ["output_dir"]}  # fmt: skip
+                cmd_pending: ["output_dir"], cmd_report: ["output_dir"],
+                cmd_collect: ["runs_dir", "results_dir"]}  # fmt: skip
     for func, positional in commands.items():  # each subcommand's help is its function's docstring
         doc = inspect.cleandoc(func.__doc__)
         p = sub.add_parser(func.__name__[4:], help=doc.split("\n")[0], description=doc,
@@ -310,7 +356,7 @@ def main():
         p.set_defaults(func=func)
         for name in positional:
             p.add_argument(name, metavar=name.upper())
-        if func in (cmd_grid, cmd_report):
+        if func is cmd_grid:
             p.add_argument("--algos", help='algorithm scripts, without .py, e.g. "ppo_trajkl spo"')
             p.add_argument("--envs", help="env ids, or `paper` for the 13 tasks of Table 2")
             p.add_argument("--seeds", help='a count (10 = seeds 1..10), an inclusive range (0-9) or a list ("1 2 3")')
@@ -323,6 +369,11 @@ def main():
     report.prog, report.epilog = "scripts/sweep_status.sh", "The states:" + __doc__.split("Its state:")[1]
     report.add_argument("--all", action="store_true", help="list every run (else at most 20 a state, no completed)")
     report.add_argument("--grid", help="`-`: the grid's rows from stdin, as the launchers pass them")
+    collect = sub.choices["collect"]
+    collect.prog = "scripts/collect_results.sh"
+    wip = "a run not completed goes to DIR/<run folder name>/, with checkpoint.pt, checkpoint.json and run.log: a "
+    wip += "sweep re-run with DIR (copied anywhere) as its --output-dir resumes it; a later collection that finds it "
+    collect.add_argument("--in-progress", metavar="DIR", help=wip + "completed moves it")
     args = parser.parse_args()
     if getattr(args, "output_dir", None):
         args.output_dir = os.path.abspath(args.output_dir)

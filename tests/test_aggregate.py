@@ -369,3 +369,33 @@ def test_collect_results_in_progress_keeps_unfinished_runs_apart(tmp_path):
     make_run(runs, "spo", "cheetah-run", 2, 300.0)  # it completed
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0 and not (wip / going.name).exists() and (results / "runs" / going.name).exists()
+
+
+def test_collect_results_refuses_what_would_lose_copies(tmp_path):
+    """A run folder given as RUNS_DIR with a trailing slash adds its copy beside the others (its name was once
+    read as empty, and the whole copies folder deleted); run folders of one name in two sub-folders (a multi-sweep
+    experiment) and a RUNS_DIR inside the copies are refused with exit 2 before anything is copied or deleted."""
+    env = {**os.environ, "PYTHON": sys.executable}
+
+    def collect(*args):
+        cmd = ["bash", str(ROOT / "scripts" / "collect_results.sh"), *map(str, args)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+
+    results, wip = tmp_path / "results", tmp_path / "wip"
+    done = make_run(tmp_path / "a", "spo", "cheetah-run", 1, 500.0)
+    assert collect("--in-progress", wip, done, results).returncode == 0
+    going = make_run(tmp_path / "b", "spo", "cheetah-run", 2, 300.0)
+    (going / "result.json").unlink()
+    (going / "checkpoint.pt").write_bytes(b"ckpt")
+    assert collect("--in-progress", wip, f"{going}/", results).returncode == 0
+    assert (results / "runs" / "cheetah-run__spo__1" / "result.json").exists()
+    assert (wip / going.name / "checkpoint.pt").read_bytes() == b"ckpt"
+
+    make_run(tmp_path / "sweeps" / "lr_1e-5", "spo", "cheetah-run", 1, 100.0)
+    make_run(tmp_path / "sweeps" / "lr_3e-4", "spo", "cheetah-run", 1, 200.0)
+    twins = collect(tmp_path / "sweeps", results)
+    assert twins.returncode == 2 and "of the same name" in twins.stderr and "cheetah-run__spo__1" in twins.stderr
+    inside = collect("--in-progress", wip, results / "runs", results)
+    assert inside.returncode == 2 and "where the copies go" in inside.stderr
+    assert '"final_score": 500.0' in (results / "runs" / "cheetah-run__spo__1" / "result.json").read_text()  # kept
+    assert (wip / going.name / "checkpoint.pt").exists()

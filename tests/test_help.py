@@ -13,7 +13,7 @@ from conftest import ALGOS, ROOT
 SCRIPTS = ALGOS
 TOOLS = sorted(p.name for p in (ROOT / "scripts").iterdir() if p.suffix in (".py", ".sh"))
 LIBRARIES = {"sweep_lib.sh", "search_spaces.py"}  # sourced or imported, no command line
-SUBCOMMANDS = {"sweep_state.py": ["grid", "check", "pending", "report", "name"]}
+SUBCOMMANDS = {"sweep_state.py": ["grid", "check", "pending", "report", "name", "collect"]}
 sys.path.insert(0, str(ROOT))
 
 

@@ -65,3 +65,29 @@ def test_readme_taste_command_learns(tmp_path):
     first, final = returns[0], result["final_score"]
     assert first < 10, returns  # a random policy
     assert final > 30 and final > 5 * first, returns
+
+
+def table_rows(text, header):
+    """The rows (lists of cells) of the markdown table whose header line matches the regex `header`."""
+    m = re.search(rf"^({header}.*)\n\|[-| ]+\|\n((?:\|.*\n)*)", text, re.M)
+    assert m, f"no table with header {header!r}"
+    return [[c.strip() for c in line.strip().strip("|").split("|")] for line in m.group(2).splitlines()]
+
+
+def test_readme_headline_table_is_copied_from_paper_md():
+    """The README's Table 2 headline (copied by hand) says what results/table2/analysis/paper.md says: per algorithm
+    the same runs, training score, mean action and paper cell, `*` exactly where the cell is more than 2 of the
+    paper's std away, and no completed cell of that task left out."""
+    readme = (ROOT / "README.md").read_text()
+    paper_md = (ROOT / "results" / "table2" / "analysis" / "paper.md").read_text()
+    task = re.search(r"^\| (\S+) \| training score \| mean action \|", readme, re.M).group(1)
+    cells = {row[1]: row for row in table_rows(paper_md, r"\| Environment \| group \| ours \|") if row[0] == task}
+    rows = table_rows(readme, rf"\| {re.escape(task)} \| training score \| mean action \|")
+    assert [row[0].split()[0] for row in rows] == list(cells), "the README's rows are not paper.md's groups"
+    for name, training, mean_action, paper in rows:
+        _, _, ours, ours_mean_action, runs, paper_cell, diff, *_ = cells[name.split()[0]]
+        assert re.search(rf"\b{runs} seeds?\b", name), (name, runs)
+        assert (training.rstrip("*"), mean_action.rstrip("*"), paper) == (ours.split()[0], ours_mean_action, paper_cell)
+        mean, std = map(float, paper_cell.split(" ± "))
+        assert training.endswith("*") == (abs(float(diff)) > 2), (name, training, diff)
+        assert mean_action.endswith("*") == (abs(float(ours_mean_action) - mean) > 2 * std), (name, mean_action)

@@ -47,7 +47,8 @@ def test_paper_scale_dry_run_lists_every_run(experiment, sweeps, runs, tmp_path)
 
 
 def test_table2_runs_the_paper_algorithms_on_the_paper_tasks(tmp_path):
-    _, lines, _, _ = dry_run("table2", "--seeds", "2", tmp_path=tmp_path)
+    stdout, lines, _, _ = dry_run("table2", "--seeds", "2", "--jobs", "3", tmp_path=tmp_path)
+    assert "## sweep 1 of 1: 208 runs: " + str(ROOT / "scripts" / "sweep.sh") + " --jobs=3 --dry-run" in stdout
     algos = {ln.split()[1] for ln in lines}
     assert algos == {"ppo_trajkl", "alphappo", "espo", "rpo", "spo", "spu", "trpo", "tr_ppo_rb"}
     assert len({ln.split()[2] for ln in lines}) == 13 and {ln.split()[3] for ln in lines} == {"1", "2"}
@@ -58,14 +59,14 @@ def test_table2_runs_the_paper_algorithms_on_the_paper_tasks(tmp_path):
 
 
 def test_table1_and_figure1_pass_each_config_to_its_own_folder(tmp_path):
-    args = ["--lrs", "1e-5 3e-4", "--envs", "cartpole-balance", "--seeds", "3", "--iterations", "20"]
-    _, lines, _, _ = dry_run("table1", *args, "--", "--num-envs", "2", tmp_path=tmp_path)
+    args = ["--lrs", "1e-5 3e-4", "--envs", "cartpole-balance", "--seeds", "3"]
+    _, lines, _, _ = dry_run("table1", *args, "--", "--num-iterations", "20", "--num-envs", "2", tmp_path=tmp_path)
     assert len(lines) == 2 * 3
     out = tmp_path / "out"
     for lr in ("1e-5", "3e-4"):
         mine = [ln for ln in lines if f"{out}/lr_{lr} " in ln]
         assert len(mine) == 3
-        # the experiment's args, then the budget, then the user's, which win
+        # the experiment's args, then the user's, which win
         assert all(ln.endswith(f"--learning-rate {lr} --num-iterations 20 --num-envs 2")
                    for ln in mine)  # fmt: skip
     stdout, lines, _, _ = dry_run("figure1", "--ks", "2 8", "--envs", "walker-walk", "--seeds", "1",
@@ -94,7 +95,7 @@ def test_scaling_law_paper_scale_count(tmp_path):
 
 
 def test_slurm_dry_run_lists_the_array_tasks(tmp_path):
-    stdout, _, _, _ = dry_run("table3", "--slurm", "--slurm-args", "--time 1:00:00 --mem 2G",
+    stdout, _, _, _ = dry_run("table3", "--slurm", "--time", "1:00:00", "--mem=2G",
                               "--envs", "cartpole-balance cheetah-run", "--seeds", "3", tmp_path=tmp_path)  # fmt: skip
     assert total(stdout) == (2, 2 * 2 * 3)
     tasks = re.findall(r'^    "ppo_trajkl (\S+) (\d+) \S+__ppo_trajkl__\d+"$', stdout, re.MULTILINE)
@@ -108,8 +109,8 @@ def test_slurm_dry_run_lists_the_array_tasks(tmp_path):
     [
         ("table1", ["--lrs", "1e-4 fast"], "--lrs: 'fast' is not a number"),
         ("table2", ["--bogus"], "unknown flag '--bogus'"),
-        ("table3", ["--iterations", "0"], "--iterations must be a positive integer"),
-        ("figure1", ["--slurm", "--jobs", "4"], "--jobs is for local sweeps"),
+        ("table3", ["--jobs", "0"], "--jobs must be a positive integer"),
+        ("figure1", ["--lrs", "4"], "unknown flag '--lrs'"),  # table1's, not figure1's (nor sweep.sh's)
         ("scaling_law", ["--", "--num-envs", "4"], "--num-envs in the run arguments would override the grid's --ns"),
         ("figure1", ["--", "--update_epochs=3"], "--update-epochs in the run arguments would override the grid's --ks"),
         ("figure1", ["--ks", "2 x"], "--ks must be a positive integer, got 'x'"),
@@ -128,6 +129,6 @@ def test_help_names_the_paper_scale_cost():
     everything = subprocess.run([str(REPRODUCE), "--help"], capture_output=True, text=True, timeout=60).stdout
     for experiment in ("table1", "table2", "table3", "figure1", "scaling_law"):
         proc = subprocess.run([str(REPRODUCE), experiment, "--help"], capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 0 and "--dry-run" in proc.stdout and "--iterations" in proc.stdout
+        assert proc.returncode == 0 and "--dry-run" in proc.stdout and "--num-iterations" in proc.stdout
         assert proc.stdout.count("Paper scale") == 1 and f"\n{experiment}:\n" in proc.stdout  # its own, only
         assert proc.stdout.split(f"\n{experiment}:\n")[1].split("\n\n")[0] in everything

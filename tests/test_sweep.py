@@ -164,7 +164,7 @@ GRID = ["--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "2"]
     "args, message",
     [
         (["--algos", "no_such_algo", "--envs", "cartpole-balance", "--seeds", "2"], "unknown algorithm script"),
-        ([*GRID, "--bogus"], "unknown flag '--bogus'"),
+        ([*GRID, "-x"], "unknown flag '-x'"),  # (sweep_slurm.sh passes an unknown --option to sbatch)
         (["--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "two"], "--seeds 'two'"),
         (["--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "0"], "--seeds '0'"),
         (["--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "5-3"], "empty range"),
@@ -187,16 +187,14 @@ def test_bad_launcher_specific_arguments(tmp_path):
     assert "'no_such-task' is neither a DMC task nor a registered Gymnasium id" in env_check.stderr
     assert "--jobs must be a positive integer" in sh("sweep.sh", *GRID, "--jobs", "0", check=2).stderr
     assert "--max-concurrent must be" in sh("sweep_slurm.sh", *GRID, "--max-concurrent", "x", check=2).stderr
-    assert "--mem must look like" in sh("sweep_slurm.sh", *GRID, "--mem", "lots", check=2).stderr
-    assert "--time must look like" in sh("sweep_slurm.sh", *GRID, "--time", "1:2:3:4", check=2).stderr
-    # a limit within --signal-seconds + 60 s of the start: every allocation could be signalled as it starts
-    short = sh("sweep_slurm.sh", *GRID, "--time", "0-0:03", "--dry-run", check=2).stderr  # 180 s, signal 120
-    assert "--time 0-0:03 (180 s) leaves no time to run" in short and "above 180 s" in short
-    assert "(101 s) leaves" in sh("sweep_slurm.sh", *GRID, "--time", "1:41", "--signal-seconds", "41", check=2).stderr
     for ok in (["--time", "1:42", "--signal-seconds", "41"], ["--time", "1", "--signal-seconds", "0"],
-               ["--time", "0"], ["--time", "1-0"]):  # fmt: skip
+               ["--time", "0"], ["--time", "1-0"], ["--time", "2-12:30:00"]):  # fmt: skip
         assert f'#SBATCH --time="{ok[1]}"' in sh("sweep_slurm.sh", *GRID, *ok, "--dry-run", check=0).stdout
-    assert "unknown flag '--jobs'" in sh("sweep_slurm.sh", *GRID, "--jobs", "2", check=2).stderr
+    # any other option is sbatch's, written as given (sbatch checks it at submission), a default only if not given
+    script = sh("sweep_slurm.sh", *GRID, "--qos", "x", "--exclusive", "--job-name=j", "--dry-run", check=0).stdout
+    for line in ['#SBATCH --qos="x"', "#SBATCH --exclusive", '#SBATCH --job-name="j"', '#SBATCH --cpus-per-task="1"']:
+        assert script.splitlines().count(line) == 1, line
+    assert script.count("--job-name") == 1
     assert "unknown algorithm script" in sh("run_one.sh", "nope", "cartpole-balance", "1", tmp_path, check=2).stderr
     assert "SEED must be" in sh("run_one.sh", "ppo_baseline", "cartpole-balance", "x", tmp_path, check=2).stderr
     assert "expected ALGO ENV SEED OUTPUT_DIR" in sh("run_one.sh", "ppo_baseline", check=2).stderr
@@ -241,7 +239,7 @@ def test_slurm_dry_run_prints_one_array_over_the_runs_left(tmp_path):
               "--max-concurrent", "2", "--dry-run", "--", "--num-iterations", "1", check=0)  # fmt: skip
     script = proc.stdout
     for line in ["#SBATCH --array=0-2%2", '#SBATCH --partition="cpu"', '#SBATCH --time="2:00:00"',
-                 '#SBATCH --mem="2G"', "#SBATCH --cpus-per-task=1", f'#SBATCH --output="{out}/slurm/%A_%a.out"',
+                 '#SBATCH --mem="2G"', '#SBATCH --cpus-per-task="1"', f'#SBATCH --output="{out}/slurm/%A_%a.out"',
                  "#SBATCH --requeue", "#SBATCH --signal=B:USR1@120", f"export PYTHON={sys.executable}"]:  # fmt: skip
         assert line in script.splitlines(), line
     tasks = script.split("tasks=(\n")[1].split("\n)")[0].split("\n")
@@ -272,23 +270,27 @@ def test_status_reports_each_state_from_the_run_folders(tmp_path):
     )
     killed = fake_run(out, "cartpole-balance__ppo_baseline__4", log="=== run_one 2026 ...\n")
     running = fake_run(out, "cartpole-balance__ppo_baseline__5", log="=== run_one 2026 ...\n")
-    grid = ["--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "6"]
+    grid = "".join(f"ppo_baseline\tcartpole-balance\t{s}\tcartpole-balance__ppo_baseline__{s}\n" for s in range(1, 7))
+    (out / "sweep_runs.tsv").write_text(grid)  # as the launchers record it
     with open(running / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # as run_one.sh holds it during a run
-        proc = sh("sweep_status.sh", out, *grid, check=1)
+        proc = sh("sweep_status.sh", out, check=1)
     text = proc.stdout
-    assert "6 runs (the sweep's grid): 1 completed, 1 running, 0 resumable, 3 failed, 1 missing" in text
+    assert "6 runs (sweep_runs.tsv): 1 completed, 1 running, 0 resumable, 3 failed, 1 missing" in text
     failed = text.split("failed:\n")[1].split("running:\n")[0]
     assert f"__2  log: {out}/cartpole-balance__ppo_baseline__2/run.log" in failed and "FloatingPointError x" in failed
     assert "exit 1: error: --clip-coef must be in (0, 1), got 2.0" in failed
     assert f"__4  log: {killed}/run.log" in failed and "killed" in failed
     assert "__5  log:" in text.split("running:\n")[1] and "__6" in text.split("missing:\n")[1]
     assert "__1" not in text  # completed runs are counted, not listed (unless --all)
-    assert "__1  (final_score 321.50)" in sh("sweep_status.sh", out, *grid, "--all", check=1).stdout
-    # without a grid: the run folders found (none can be missing); once completed, exit 0
+    assert "__1  (final_score 321.50)" in sh("sweep_status.sh", out, "--all", check=1).stdout
+    # the grid given on stdin, as the launchers pass it; once all completed, exit 0
+    proc = subprocess.run([sys.executable, SCRIPTS / "sweep_state.py", "report", out, "--grid", "-"],
+                          input=grid.splitlines(keepends=True)[0], capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 0 and proc.stdout.startswith(f"{out}: 1 runs (the sweep's grid): 1 completed")
+    # without a grid: the run folders found (none can be missing)
+    (out / "sweep_runs.tsv").unlink()
     assert "5 runs (the run folders found" in sh("sweep_status.sh", out, check=1).stdout
-    assert sh("sweep_status.sh", out, "--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "1",
-              check=0).stdout.startswith(f"{out}: 1 runs (the sweep's grid): 1 completed")  # fmt: skip
     assert "no such folder" in sh("sweep_status.sh", tmp_path / "nope", check=2).stderr
 
 

@@ -294,6 +294,42 @@ def test_an_interrupted_run_is_resumed_and_a_broken_one_overwritten(repo, tmp_pa
     assert (run_dir / "run.log").read_text().count(" --overwrite") == 1 and not (run_dir / "model.pt").exists()
 
 
+def test_slurm_warning_requeues_a_run_only_if_it_got_further(repo, tmp_path):
+    """SIGUSR1 (SLURM's warning before the time limit): run_one.sh requeues its job (scontrol, faked here) when the
+    run checkpointed further than it started, and not when it did not (a limit too short for one iteration would
+    requeue it forever) or has no checkpoint at all."""
+    out, bin_dir, calls = tmp_path / "sweep", tmp_path / "bin", tmp_path / "scontrol_calls"
+    bin_dir.mkdir()
+    (bin_dir / "scontrol").write_text(f'#!/bin/sh\necho "$@" >> {calls}\n')
+    (bin_dir / "scontrol").chmod(0o755)
+    env = {**ENV, "SLURM_JOB_ID": "42", "PATH": f"{bin_dir}:{ENV.get('PATH', os.environ['PATH'])}"}
+    run_dir = out / "cartpole-balance__fake_algo__1"
+
+    def attempt(sleep, ready):
+        (run_dir / "pid").unlink(missing_ok=True)
+        cmd = [str(repo / "scripts" / "run_one.sh"), "fake_algo", "cartpole-balance", "1", str(out),
+               "--num-iterations", "50", "--sleep", sleep]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        wait_for(lambda: (run_dir / "pid").exists() and ready(), 60, "the run to start")
+        proc.send_signal(signal.SIGUSR1)
+        stdout, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 1, stdout + stderr
+        return stdout, stderr
+
+    checkpoint = run_dir / "checkpoint.json"
+    _, stderr = attempt("1", lambda: True)  # signalled before its first iteration: no checkpoint
+    assert "got no further than iteration 0: not requeued" in stderr and not calls.exists()
+    stdout, _ = attempt("0.1", lambda: checkpoint.exists() and read_json(checkpoint)["iteration"] >= 3)
+    at = read_json(checkpoint)["iteration"]
+    assert f"checkpointed (resumable at iteration {at}/50); requeueing job 42" in stdout
+    assert calls.read_text() == "requeue 42\n"
+    _, stderr = attempt("2", lambda: True)  # resumed, signalled within its first iteration: no further
+    assert f"got no further than iteration {at}: not requeued" in stderr and calls.read_text() == "requeue 42\n"
+    assert read_json(checkpoint)["iteration"] == at and "not requeued" in (run_dir / "run.log").read_text()
+    stdout, _ = attempt("0.1", lambda: read_json(checkpoint)["iteration"] >= at + 2)  # resumed, and further
+    assert "requeueing job 42" in stdout and calls.read_text() == "requeue 42\n" * 2
+
+
 def test_run_one_never_overwrites_a_folder_whose_state_it_cannot_read(repo, tmp_path):
     """If the state check fails (here: sweep_state.py's check crashes), run_one.sh stops with exit 2 and starts
     nothing: read as "not completed", the failed check would pass --overwrite and delete a resumable checkpoint."""

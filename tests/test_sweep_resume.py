@@ -1,7 +1,7 @@
 """A sweep whose run is killed mid-way (kill -9 of its python, as the OOM killer does) and re-run resumes the run
 from its checkpoint instead of starting it again: the iterations run in total, counted in the TensorBoard event
 files of both attempts, are those of the first attempt plus the rest after the checkpoint. A sweep stopped on one
-machine and carried to another by collect_results.sh --checkpoints finishes there."""
+machine and carried to another by collect_results.sh --in-progress finishes there."""
 
 import glob
 import os
@@ -80,15 +80,15 @@ def assert_uninterrupted(folder, tmp_path):
     assert strip(read_metrics(folder)) == strip(read_metrics(tmp_path / "full" / "full"))
 
 
-def collect(runs, results):
-    cmd = ["bash", str(ROOT / "scripts" / "collect_results.sh"), "--checkpoints", str(runs), str(results)]
+def collect(runs, results, wip):
+    cmd = ["bash", str(ROOT / "scripts" / "collect_results.sh"), "--in-progress", str(wip), str(runs), str(results)]
     proc = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return proc.stdout
 
 
 def test_a_sweep_stopped_here_and_carried_by_collect_results_finishes_in_another_folder(tmp_path):
-    out, results = tmp_path / "here", tmp_path / "results"
+    out, results, wip = tmp_path / "here", tmp_path / "results", tmp_path / "in_progress"
     proc = sweep(out)
     deadline = time.time() + 300
     while not ((out / NAME / "checkpoint.json").exists() and len(read_metrics(out / NAME)) > EVERY):
@@ -98,20 +98,21 @@ def test_a_sweep_stopped_here_and_carried_by_collect_results_finishes_in_another
     proc.communicate(timeout=120)
     assert proc.returncode == 130
     stopped_at = read_json(out / NAME / "checkpoint.json")["iteration"]
-    assert "no tables made" in collect(out, results)
-    carried = results / "runs" / NAME
+    assert "no tables made" in collect(out, results, wip)
+    carried = wip / NAME
     assert {p.name for p in carried.iterdir()} == {"config.json", "result.json", "metrics.csv", "checkpoint.pt",
                                                    "checkpoint.json", "run.log"}  # fmt: skip
     shutil.rmtree(out)  # nothing is left on the first machine
 
     there = tmp_path / "there"
-    shutil.copytree(results / "runs", there)
+    shutil.copytree(wip, there)
     proc = sweep(there)
     output = proc.communicate(timeout=600)[0]
     assert proc.returncode == 0, output
     assert f"resumed at iteration {stopped_at}" in (there / NAME / "run.log").read_text()
     assert read_json(there / NAME / "result.json")["completed"] is True
     assert_uninterrupted(there / NAME, tmp_path)
-    collect(there, results)  # the completed run replaces its carried checkpoint, and the tables are made
-    assert sorted(p.name for p in carried.iterdir()) == ["config.json", "metrics.csv", "result.json"]
+    collect(there, results, wip)  # the completed run leaves in_progress for the results, and the tables are made
+    assert not carried.exists() and not (results / "runs" / NAME / "checkpoint.pt").exists()
+    assert sorted(p.name for p in (results / "runs" / NAME).iterdir()) == ["config.json", "metrics.csv", "result.json"]
     assert "| cartpole-balance |" in (results / "analysis" / "table.md").read_text()

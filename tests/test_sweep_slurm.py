@@ -42,9 +42,6 @@ def test_slurm_job_array_runs_the_sweep_and_resubmits_only_what_is_left(cluster,
     proc = submit(cluster, out, 2)
     job = re.search(r"submitted job array (\d+) \(2 tasks\)", proc.stdout)
     assert job, proc.stdout
-    dry = sh("sweep_slurm.sh", "--algos", "ppo_baseline", "--envs", "cartpole-balance", "--seeds", "2",
-             "--output-dir", out, "--dry-run", env={"SLURM_CONF": cluster.env["SLURM_CONF"]}, check=0)  # fmt: skip
-    assert f"jobs named sweep-sweep are still in the queue ({job[1]}" in dry.stderr
     cluster.wait_jobs_done(timeout=300)
     for i, name in enumerate(names):
         assert read_json(out / name / "result.json")["completed"] is True, cluster.logs()
