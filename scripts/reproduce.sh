@@ -11,11 +11,10 @@ usage() {
 usage: scripts/reproduce.sh EXPERIMENT [--PARAM V,V,...] [--algos "A B"] [--envs "E F"] [--seeds S]
            [--output-dir DIR] [--slurm] [--dry-run] [LAUNCHER OPTIONS...] [-- RUN ARGS...]
 
-Runs an experiment of the paper as scripts/experiments.txt lists it: for each combination of its values, a sweep
-of ALGOS x ENVS x SEEDS (scripts/sweep.sh, or scripts/sweep_slurm.sh with --slurm) into a folder of its own below
---output-dir, then its analysis. The sweeps skip completed runs and resume unfinished ones from their checkpoints:
-re-running the same command finishes the experiment. --algos, --envs, --seeds and --output-dir are sweep.sh's,
-their defaults the experiment's (else ppo_trajkl, paper, 10 and runs/EXPERIMENT). The experiments:
+An experiment of the paper, as scripts/experiments.txt lists it: per combination of its values a sweep of ALGOS x
+ENVS x SEEDS (scripts/sweep.sh, with --slurm sweep_slurm.sh) into a folder of its own below --output-dir, then its
+analysis; re-running the command finishes what is not completed. --algos, --envs, --seeds and --output-dir are
+sweep.sh's, their defaults the experiment's (else ppo_trajkl, paper, 10 and runs/EXPERIMENT). The experiments:
 EOF
     for name in ${EXPERIMENT:-$NAMES}; do  # each one's lines, its own flags as flags
         echo && echo "$name:" && entry "$name" | sed -E -e 's/^# ?/    /' -e 's/^(algos|envs|seeds|sweep|analysis) /    \1: /' \

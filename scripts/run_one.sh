@@ -9,11 +9,10 @@ usage: scripts/run_one.sh ALGO ENV SEED OUTPUT_DIR [EXTRA ARGS...]
 
 Runs python ALGO.py --env-id ENV --seed SEED --output-dir OUTPUT_DIR --run-name ENV__ALGO__SEED --threads 1
 EXTRA ARGS (python: \$PYTHON, else \`python\`; OMP_NUM_THREADS=1), its output appended to the run folder's run.log,
-holding the folder's .lock. Skips a completed run, resumes an unfinished one from its checkpoint (--resume),
-redoes one without (--overwrite). SIGTERM, SIGINT and SIGHUP stop the run as Ctrl-C would (it checkpoints);
-SIGUSR1, SLURM's warning of the time limit, also requeues the SLURM job if the run got further than the
-checkpoint it started from. EXTRA ARGS may not set what it sets (--seed, --env-id, --output-dir, --run-name,
---resume, --overwrite).
+holding the folder's .lock; EXTRA ARGS may not set what it sets. Skips a completed run, resumes an unfinished one
+from its checkpoint (--resume), redoes one without (--overwrite). SIGTERM, SIGINT and SIGHUP stop the run as Ctrl-C
+would (it checkpoints); SIGUSR1, SLURM's warning of the time limit, also requeues the SLURM job if the run got
+further than the checkpoint it started from.
 
   -h, --help   this text
 

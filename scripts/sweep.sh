@@ -7,9 +7,9 @@ usage() {
     cat <<EOF
 usage: scripts/sweep.sh --algos "A B" --envs "E F" --seeds S [--jobs N] [--output-dir DIR] [--dry-run] [-- ARGS...]
 
-Runs every (algo, env, seed) of the grid not yet completed through scripts/run_one.sh, N at a time, an unfinished
-one from its checkpoint: re-running a sweep runs what is left. Prints a line as each run ends, then the runs' state
-(as scripts/sweep_status.sh DIR). Each run's log: DIR/{env}__{algo}__{seed}/run.log.
+Runs each (algo, env, seed) of the grid not yet completed through scripts/run_one.sh, N at a time, an unfinished
+one from its checkpoint (re-running a sweep runs what is left); a line as each run ends, then the state of all
+(scripts/sweep_status.sh DIR). Logs: DIR/{env}__{algo}__{seed}/run.log.
 
 $COMMON_FLAGS_HELP
   --jobs N            runs at a time (default: the number of cores, $(nproc))

@@ -19,9 +19,8 @@ die() { echo "$(basename "$0"): error: $*" >&2; exit 2; }
 quoted() { local out="" w; for w in "$@"; do out+=" $(printf '%q' "$w")"; done; echo "${out# }"; }  # copy-pasteable
 require_positive_int() { [[ "$2" =~ ^[1-9][0-9]*$ ]] || die "$1 must be a positive integer, got '$2'"; }
 
-# parse_flags "$@": sets the variable of each flag in FLAGS (--flag VALUE or --flag=VALUE); `--` takes the rest as
-# EXTRA. A value may not look like a flag (a forgotten value is an error). Another --flag is an error, or, in a tool
-# that declares the array PASS_ON, one for the tool it calls (sbatch, a launcher), kept as --flag[=VALUE].
+# parse_flags "$@": sets the variable of each flag in FLAGS (--flag VALUE or --flag=VALUE, not a flag as VALUE), the
+# rest after `--` as EXTRA; another --flag is an error, or in a tool that declares PASS_ON, its callee's (sbatch's).
 unset PASS_ON  # (not from the environment)
 parse_flags() {
     local var

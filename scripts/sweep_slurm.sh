@@ -23,8 +23,6 @@ $COMMON_FLAGS_HELP
                       per task one run: one CPU (--cpus-per-task 1) and the job name sweep-\$(basename DIR) unless
                       given; not those the script sets (--array, --output, --signal, --requeue, ...)
 $COMMON_TAIL_HELP
-
-Progress: scripts/sweep_status.sh DIR (and squeue --me).
 EOF
 }
 
@@ -43,7 +41,7 @@ for opt in ${PASS_ON[@]+"${PASS_ON[@]}"}; do no_control_chars "${opt%%=*}" "$opt
 make_grid
 base="$(basename "$OUTPUT_DIR")" && given=" ${PASS_ON[*]+${PASS_ON[*]%%=*}} "
 for own in --array --output --open-mode --signal --requeue --no-requeue --wrap --jobs; do  # the script's own
-    [[ "$given" != *" $own "* ]] || die "$own: sweep_slurm.sh sets it itself (tasks at a time: --max-concurrent; logs: DIR/slurm/)"
+    [[ "$given" != *" $own "* ]] || die "$own: sweep_slurm.sh sets it itself (tasks at a time: --max-concurrent)"
 done
 [[ "$given" == *" --job-name "* ]] || PASS_ON+=("--job-name=sweep-${base//[^A-Za-z0-9._-]/_}")  # of any folder
 [[ "$given" == *" --cpus-per-task "* ]] || PASS_ON+=(--cpus-per-task=1)

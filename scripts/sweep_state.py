@@ -46,20 +46,16 @@ def paper_tasks():
 def parse_seeds(text):
     """`10` -> 1..10 (the scripts' default seed is 1), `0-9` -> 0..9, `1 4 7` or `1,4,7` -> those; else ValueError."""
     text = text.strip()
-    if text.isdigit():
-        if int(text) < 1:
-            raise ValueError(f"{text!r}: a count of seeds must be >= 1")
-        return list(range(1, int(text) + 1))
     if m := re.fullmatch(r"(\d+)\s*-\s*(\d+)", text):
         if int(m[2]) < int(m[1]):
             raise ValueError(f"{text!r}: empty range (the range is inclusive: 0-9 means ten seeds)")
         return list(range(int(m[1]), int(m[2]) + 1))
     items = [s for s in re.split(r"[\s,]+", text) if s]
-    if not items or not all(s.isdigit() for s in items):
-        raise ValueError(f'{text!r}: expected a count (10), an inclusive range (0-9) or a list ("1 2 3" or 1,2,3)')
+    if not items or not all(s.isdigit() for s in items) or text.isdigit() and int(text) < 1:
+        raise ValueError(f'{text!r}: expected a count >= 1 (10), an inclusive range (0-9) or a list ("1 2 3" or 1,2,3)')
     if len(set(items)) != len(items):
         raise ValueError(f"{text!r}: a seed is repeated")
-    return [int(s) for s in items]
+    return list(range(1, int(text) + 1)) if text.isdigit() else [int(s) for s in items]
 
 
 def env_name(env_id):
@@ -281,14 +277,14 @@ def cmd_report(a):
     print(f"{a.output_dir}: {len(rows)} runs ({source}): " + ", ".join(f"{len(v)} {k}" for k, v in by_state.items()))
     for state in ("failed", "resumable", "running", "missing", "completed"):
         entries = by_state[state]
-        shown = entries if a.all or state == "failed" else [] if state == "completed" else entries[:20]
+        shown = entries if state == "failed" else [] if state == "completed" else entries[:20]  # completed: counted
         if shown:
             print(f"{state}:")
         for name, detail, log in shown:
             more = {"running": f"  log: {log}", "completed": f"  ({detail})", "missing": ""}
             print(f"  {name}" + more.get(state, f"  log: {log}\n      {detail}"))
         if shown and len(shown) < len(entries):
-            print(f"  ... and {len(entries) - len(shown)} more (--all lists them)")
+            print(f"  ... and {len(entries) - len(shown)} more")
     raise SystemExit(0 if len(by_state["completed"]) == len(rows) else 1)
 
 
@@ -296,11 +292,9 @@ def cmd_collect(a):
     """copy the small files of a sweep's run folders into a results folder that can be committed, then its tables
 
     Copies config.json, result.json, metrics.csv and eval.json of every run folder below RUNS_DIR (a folder holding
-    config.json) to RESULTS_DIR/runs/<run folder name>/: no checkpoints, event files or logs. A run not completed is
-    copied as it stands (aggregate.py leaves it out and says so), or with --in-progress to DIR/<run folder name>/.
-    Re-running it refreshes the copies. Then makes the tables and figures from the copies alone: scripts/aggregate.py
-    RESULTS_DIR/runs --out RESULTS_DIR/analysis (pip install -e ".[analysis]"), whose exit status it returns (none
-    while no copy is of a completed run: exit 0)."""
+    config.json) to RESULTS_DIR/runs/<run folder name>/ (not completed: as it stands, or with --in-progress to DIR),
+    refreshing older copies. Then makes the tables and figures from the copies alone: scripts/aggregate.py
+    RESULTS_DIR/runs --out RESULTS_DIR/analysis (needs pip install -e ".[analysis]"; no completed copy: exit 0)."""
     src, copies = os.path.realpath(a.runs_dir), os.path.realpath(os.path.join(a.results_dir, "runs"))
     wip = os.path.realpath(a.in_progress) if a.in_progress else None
     if a.in_progress == "" or not os.path.isdir(src):
@@ -367,7 +361,6 @@ def main():
     sub.choices["pending"].add_argument("--record", action="store_true", help="record the grid first")
     report = sub.choices["report"]
     report.prog, report.epilog = "scripts/sweep_status.sh", "The states:" + __doc__.split("Its state:")[1]
-    report.add_argument("--all", action="store_true", help="list every run (else at most 20 a state, no completed)")
     report.add_argument("--grid", help="`-`: the grid's rows from stdin, as the launchers pass them")
     collect = sub.choices["collect"]
     collect.prog = "scripts/collect_results.sh"

@@ -282,8 +282,7 @@ def test_status_reports_each_state_from_the_run_folders(tmp_path):
     assert "exit 1: error: --clip-coef must be in (0, 1), got 2.0" in failed
     assert f"__4  log: {killed}/run.log" in failed and "killed" in failed
     assert "__5  log:" in text.split("running:\n")[1] and "__6" in text.split("missing:\n")[1]
-    assert "__1" not in text  # completed runs are counted, not listed (unless --all)
-    assert "__1  (final_score 321.50)" in sh("sweep_status.sh", out, "--all", check=1).stdout
+    assert "__1" not in text  # completed runs are counted, not listed
     # the grid given on stdin, as the launchers pass it; once all completed, exit 0
     proc = subprocess.run([sys.executable, SCRIPTS / "sweep_state.py", "report", out, "--grid", "-"],
                           input=grid.splitlines(keepends=True)[0], capture_output=True, text=True)  # fmt: skip
