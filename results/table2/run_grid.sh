@@ -5,7 +5,7 @@
 # CODE is a frozen checkout (git worktree add --detach ../grid-code COMMIT), so that the runs do not see the
 # working tree change. Every run: the script's defaults, the final policy saved and evaluated for 16 episodes of
 # the mean action; ppo_trajkl also takes the fast path (--bf16 --compile), which passed its check and pays for it,
-# the baselines run fp32 eager (on the fast path spo and rpo scored lower, and their runs are cheap: README.md). A
+# the baselines run fp32 eager (on the fast path spo and rpo scored lower: results/table2/README.md). A
 # line ending in `check` runs the other path (the baselines --bf16 --compile, trpo --bf16; ppo_trajkl fp32) into
 # OUTPUT_DIR_check/. Re-running it continues where it stopped.
 set -euo pipefail
